@@ -1,0 +1,575 @@
+//! The exploration environment the actor drives: reset, step, and a batch of K envs.
+//!
+//! One step: clamp the action to the robot's bounds, drive for one control period in sub-steps
+//! (a sub-step into an obstacle is refused), cast the laser, insert the scan into the occupancy
+//! map, compute the reward of paper Eq. 9, and apply the episode rules (bumped after
+//! `bump_identical_poses` identical poses, explored at `explored_coverage`, truncated at
+//! `max_steps`). No I/O, no allocation per step, deterministic given the reset seed.
+
+use crate::config::{RangeTerm, SimConfig, StartConfig};
+use crate::grid::{GridError, GroundTruth};
+use crate::laser::{cast, BeamLayout};
+use crate::occupancy::OccupancyMap;
+use crate::robot::{drive, pose, CollisionGrid, Pose};
+use crate::{config::ProceduralConfig, maps};
+use nalgebra::Point2;
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use rand_distr::{Distribution, Normal};
+use std::sync::Arc;
+
+/// A ground truth with its collision mask for the configured robot radius.
+#[derive(Debug, Clone)]
+pub struct World {
+    /// The ground-truth grid.
+    pub truth: Arc<GroundTruth>,
+    /// Its collision mask.
+    pub collision: Arc<CollisionGrid>,
+}
+
+impl World {
+    /// Wraps a ground truth for a robot of `radius_m`.
+    pub fn new(truth: GroundTruth, radius_m: f64) -> Self {
+        let collision = Arc::new(CollisionGrid::new(&truth, radius_m));
+        Self {
+            truth: Arc::new(truth),
+            collision,
+        }
+    }
+}
+
+/// Where the env's maps come from.
+#[derive(Debug, Clone)]
+pub enum MapSource {
+    /// One fixed map for every episode.
+    Fixed(World),
+    /// A new procedural room at every reset, drawn from the reset seed.
+    Procedural {
+        config: ProceduralConfig,
+        resolution_m: f64,
+    },
+}
+
+/// Where an episode starts.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Start {
+    /// A uniformly drawn collision-free pose in the map's largest free region.
+    Random,
+    /// A given pose.
+    Pose(Pose),
+}
+
+impl From<&StartConfig> for Start {
+    fn from(start: &StartConfig) -> Self {
+        match start {
+            StartConfig::Pose([x, y, theta]) => Start::Pose(pose(*x, *y, *theta)),
+            StartConfig::Named(_) => Start::Random,
+        }
+    }
+}
+
+/// Why an episode ended.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum EndReason {
+    /// Coverage reached `explored_coverage` (terminal).
+    Explored,
+    /// `bump_identical_poses` identical poses in a row (terminal, with the collision penalty).
+    Bumped,
+    /// The step budget ran out (truncated: not terminal).
+    StepLimit,
+}
+
+impl EndReason {
+    /// Lower-case name, as used in logs and files.
+    pub fn as_str(&self) -> &'static str {
+        match self {
+            EndReason::Explored => "explored",
+            EndReason::Bumped => "bumped",
+            EndReason::StepLimit => "step_limit",
+        }
+    }
+}
+
+/// Diagnostics of one step.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct StepInfo {
+    /// Share of the reachable free cells observed so far, 0..1.
+    pub coverage: f64,
+    /// E_t, the explored segment (fall of total map probability mass), in cells.
+    pub explored: f64,
+    /// Shortest beam range this step (max range if nothing returned), metres.
+    pub shortest_range_m: f64,
+    /// Distance driven this step, metres.
+    pub distance_m: f64,
+    /// Whether a sub-step was refused because of a collision.
+    pub blocked: bool,
+    /// Steps taken in this episode, including this one.
+    pub step_index: u32,
+    /// Why the episode ended, if it did.
+    pub end: Option<EndReason>,
+}
+
+/// What `step` returns.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct StepOutcome {
+    /// r_t of paper Eq. 9, or the collision penalty.
+    pub reward: f64,
+    /// The episode ended for good (bumped or explored): do not bootstrap.
+    pub terminal: bool,
+    /// The episode was cut by the step limit: bootstrap from the next observation.
+    pub truncated: bool,
+    /// Diagnostics.
+    pub info: StepInfo,
+}
+
+/// Running totals of the current episode.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct EpisodeStats {
+    /// Return G = sum of rewards.
+    pub return_sum: f64,
+    /// Steps taken.
+    pub steps: u32,
+    /// Metres driven.
+    pub distance_m: f64,
+    /// Coverage so far, 0..1.
+    pub coverage: f64,
+    /// Sub-steps refused by collisions, summed over steps (a step counts once).
+    pub blocked_steps: u32,
+    /// Why it ended, once it has.
+    pub end: Option<EndReason>,
+}
+
+/// Errors of `reset`.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum ResetError {
+    /// The given start pose is not finite or outside the map.
+    #[error("start pose ({x_m}, {y_m}) is outside map `{map}`")]
+    StartOutsideMap { map: String, x_m: f64, y_m: f64 },
+    /// The robot's disk at the given start pose overlaps an occupied cell.
+    #[error(
+        "start pose ({x_m}, {y_m}) on map `{map}` overlaps an obstacle (robot radius {radius_m} m)"
+    )]
+    StartInCollision {
+        map: String,
+        x_m: f64,
+        y_m: f64,
+        radius_m: f64,
+    },
+    /// No collision-free pose was found by random draws.
+    #[error("map `{map}`: no collision-free start pose found in {attempts} random draws")]
+    NoFreePose { map: String, attempts: u32 },
+    /// A procedural map could not be built.
+    #[error("procedural map: {0}")]
+    Map(#[from] GridError),
+}
+
+/// Errors of `step`.
+#[derive(Debug, Clone, Copy, PartialEq, thiserror::Error)]
+pub enum StepError {
+    /// `step` before the first `reset`.
+    #[error("step called before reset")]
+    NotReset,
+    /// `step` after the episode ended; call `reset`.
+    #[error("step called after the episode ended ({0:?}); call reset")]
+    EpisodeOver(EndReason),
+    /// The action has a NaN or infinite component.
+    #[error("action must be finite, got ({0}, {1})")]
+    NonFiniteAction(f32, f32),
+}
+
+/// Random start draws before giving up.
+pub const START_DRAWS_MAX: u32 = 100_000;
+
+/// One simulated robot exploring one map.
+#[derive(Debug, Clone)]
+pub struct Env {
+    config: SimConfig,
+    source: MapSource,
+    world: World,
+    layout: BeamLayout,
+    map: OccupancyMap,
+    substeps: u32,
+    pose: Pose,
+    same_pose_run: u32,
+    started: bool,
+    reachable_cells: u32,
+    ranges_m: Vec<f64>,
+    observation: Vec<f32>,
+    rng: ChaCha8Rng,
+    range_noise: Option<Normal<f64>>,
+    path: Vec<Pose>,
+    episode: EpisodeStats,
+}
+
+impl Env {
+    /// An env over `source`; `config` must have passed `validate`.
+    pub fn new(config: &SimConfig, source: MapSource) -> Result<Self, GridError> {
+        let world = match &source {
+            MapSource::Fixed(world) => world.clone(),
+            MapSource::Procedural {
+                config: p,
+                resolution_m,
+            } => World::new(
+                maps::procedural(p, *resolution_m, 0)?,
+                config.robot.radius_m,
+            ),
+        };
+        let beams = config.laser.beams as usize;
+        let map = OccupancyMap::new(&world.truth, &config.occupancy);
+        let range_noise = (config.laser.range_noise_std_m > 0.0)
+            .then(|| Normal::new(0.0, config.laser.range_noise_std_m).expect("validated std"));
+        Ok(Self {
+            substeps: (config.robot.step_s / config.robot.substep_s)
+                .round()
+                .max(1.0) as u32,
+            layout: BeamLayout::new(beams, config.laser.fov_deg, config.laser.max_range_m),
+            config: config.clone(),
+            source,
+            world,
+            map,
+            pose: Pose::identity(),
+            same_pose_run: 1,
+            started: false,
+            reachable_cells: 1,
+            ranges_m: vec![config.laser.max_range_m; beams],
+            observation: vec![1.0; beams],
+            rng: ChaCha8Rng::seed_from_u64(0),
+            range_noise,
+            path: Vec::with_capacity(config.episode.max_steps as usize + 1),
+            episode: EpisodeStats::default(),
+        })
+    }
+
+    /// An env on one fixed ground truth.
+    pub fn with_map(config: &SimConfig, truth: GroundTruth) -> Self {
+        let world = World::new(truth, config.robot.radius_m);
+        Self::new(config, MapSource::Fixed(world)).expect("a fixed map needs no generation")
+    }
+
+    /// Starts an episode: draws the map (procedural source), places the robot, clears the
+    /// occupancy map and takes the first scan. Everything random in the episode follows `seed`.
+    pub fn reset(&mut self, seed: u64, start: &Start) -> Result<&[f32], ResetError> {
+        self.rng = ChaCha8Rng::seed_from_u64(seed);
+        let mut truth_changed = false;
+        if let MapSource::Procedural {
+            config,
+            resolution_m,
+        } = &self.source
+        {
+            truth_changed = true;
+            let truth = maps::procedural(config, *resolution_m, seed)?;
+            self.world = World::new(truth, self.config.robot.radius_m);
+            if self.map.width() != self.world.truth.width()
+                || self.map.height() != self.world.truth.height()
+            {
+                self.map = OccupancyMap::new(&self.world.truth, &self.config.occupancy);
+            }
+        }
+        self.pose = self.start_pose(start)?;
+        let truth = &self.world.truth;
+        let (ix, iy) = truth
+            .cell_of(&Point2::from(self.pose.translation.vector))
+            .expect("checked start");
+        let start_component = truth.component(truth.index(ix, iy));
+        self.reachable_cells = truth.component_cells(start_component);
+        self.map.reset_for(truth, start_component, truth_changed);
+        self.same_pose_run = 1;
+        self.path.clear();
+        self.path.push(self.pose);
+        self.episode = EpisodeStats::default();
+        self.started = true;
+        self.scan();
+        self.episode.coverage = self.coverage();
+        Ok(&self.observation)
+    }
+
+    fn start_pose(&mut self, start: &Start) -> Result<Pose, ResetError> {
+        let truth = &self.world.truth;
+        let radius_m = self.config.robot.radius_m;
+        match start {
+            Start::Pose(p) => {
+                let center = Point2::from(p.translation.vector);
+                if !center.coords.iter().all(|v| v.is_finite()) || truth.cell_of(&center).is_none()
+                {
+                    return Err(ResetError::StartOutsideMap {
+                        map: truth.name().into(),
+                        x_m: center.x,
+                        y_m: center.y,
+                    });
+                }
+                if self.world.collision.overlaps(truth, &center) {
+                    return Err(ResetError::StartInCollision {
+                        map: truth.name().into(),
+                        x_m: center.x,
+                        y_m: center.y,
+                        radius_m,
+                    });
+                }
+                Ok(*p)
+            }
+            Start::Random => {
+                let (low, high) = truth.bounds_m();
+                for _ in 0..START_DRAWS_MAX {
+                    let x = self.rng.random_range(low.x..high.x);
+                    let y = self.rng.random_range(low.y..high.y);
+                    let theta = self
+                        .rng
+                        .random_range(-std::f64::consts::PI..std::f64::consts::PI);
+                    let center = Point2::new(x, y);
+                    let Some((ix, iy)) = truth.cell_of(&center) else {
+                        continue;
+                    };
+                    if truth.component(truth.index(ix, iy)) != truth.largest_component()
+                        || self.world.collision.overlaps(truth, &center)
+                    {
+                        continue;
+                    }
+                    return Ok(pose(x, y, theta));
+                }
+                Err(ResetError::NoFreePose {
+                    map: truth.name().into(),
+                    attempts: START_DRAWS_MAX,
+                })
+            }
+        }
+    }
+
+    /// Casts every beam, inserts the scan into the map and refreshes the observation.
+    /// Returns E_t.
+    fn scan(&mut self) -> f64 {
+        let truth = &*self.world.truth;
+        let origin = Point2::from(self.pose.translation.vector);
+        let max_range_m = self.layout.max_range_m();
+        for k in 0..self.layout.beams() {
+            let direction = self.layout.direction(&self.pose.rotation, k);
+            let range_m = match self.range_noise {
+                // One traversal: the beam marks the cells it passes as it goes.
+                None => {
+                    self.map
+                        .insert_beam(truth, &origin, direction, max_range_m)
+                        .range_m
+                }
+                Some(noise) => {
+                    let reading = cast(truth, &origin, direction, max_range_m, |_| {});
+                    let noisy = reading
+                        .range_m
+                        .map(|r| (r + noise.sample(&mut self.rng)).clamp(0.0, max_range_m));
+                    self.map.insert_ray(
+                        truth,
+                        &origin,
+                        direction,
+                        noisy.unwrap_or(max_range_m),
+                        noisy.is_some(),
+                    );
+                    noisy
+                }
+            };
+            let range = range_m.unwrap_or(max_range_m);
+            self.ranges_m[k] = range;
+            self.observation[k] = (range / max_range_m) as f32;
+        }
+        self.map.apply_scan().explored
+    }
+
+    /// Applies `action = [v_mps, w_radps]` (clamped to the robot's bounds) for one control period.
+    pub fn step(&mut self, action: [f32; 2]) -> Result<StepOutcome, StepError> {
+        if !self.started {
+            return Err(StepError::NotReset);
+        }
+        if let Some(end) = self.episode.end {
+            return Err(StepError::EpisodeOver(end));
+        }
+        if !(action[0].is_finite() && action[1].is_finite()) {
+            return Err(StepError::NonFiniteAction(action[0], action[1]));
+        }
+        let robot = &self.config.robot;
+        let v = (action[0] as f64).clamp(robot.v_min_mps, robot.v_max_mps);
+        let w = (action[1] as f64).clamp(-robot.w_max_radps, robot.w_max_radps);
+        let before = self.pose;
+        let motion = drive(
+            &mut self.pose,
+            v,
+            w,
+            robot.step_s,
+            self.substeps,
+            &self.world.truth,
+            &self.world.collision,
+        );
+        self.same_pose_run = if self.pose == before {
+            self.same_pose_run + 1
+        } else {
+            1
+        };
+        self.path.push(self.pose);
+        let explored = self.scan();
+        let coverage = self.coverage();
+
+        let shortest_range_m = self.ranges_m.iter().copied().fold(f64::INFINITY, f64::min);
+        let range_term = match self.config.reward.range_term {
+            RangeTerm::Min => shortest_range_m,
+            RangeTerm::Mean => self.ranges_m.iter().sum::<f64>() / self.ranges_m.len() as f64,
+        };
+        let episode_rules = &self.config.episode;
+        let bumped = self.same_pose_run >= episode_rules.bump_identical_poses;
+        let r = &self.config.reward;
+        // Paper Eq. 9: r_t = k v_t + q w_t^2 + d s_t + f E_t; a bump ends the episode with the penalty.
+        let reward = if bumped {
+            r.collision_penalty
+        } else {
+            r.k_linear * v + r.q_angular * w * w + r.d_range * range_term + r.f_explored * explored
+        };
+        let steps = self.episode.steps + 1;
+        let end = if bumped {
+            Some(EndReason::Bumped)
+        } else if coverage >= episode_rules.explored_coverage {
+            Some(EndReason::Explored)
+        } else if steps >= episode_rules.max_steps {
+            Some(EndReason::StepLimit)
+        } else {
+            None
+        };
+        self.episode.return_sum += reward;
+        self.episode.steps = steps;
+        self.episode.distance_m += motion.distance_m;
+        self.episode.coverage = coverage;
+        self.episode.blocked_steps += motion.blocked as u32;
+        self.episode.end = end;
+        Ok(StepOutcome {
+            reward,
+            terminal: matches!(end, Some(EndReason::Bumped | EndReason::Explored)),
+            truncated: end == Some(EndReason::StepLimit),
+            info: StepInfo {
+                coverage,
+                explored,
+                shortest_range_m,
+                distance_m: motion.distance_m,
+                blocked: motion.blocked,
+                step_index: steps,
+                end,
+            },
+        })
+    }
+
+    /// The latest observation: each beam's range divided by max range (no return = 1).
+    pub fn observation(&self) -> &[f32] {
+        &self.observation
+    }
+    /// Length of the observation vector.
+    pub fn observation_len(&self) -> usize {
+        self.observation.len()
+    }
+    /// The latest beam ranges, metres (no return = max range).
+    pub fn ranges_m(&self) -> &[f64] {
+        &self.ranges_m
+    }
+    /// The robot's pose.
+    pub fn pose(&self) -> &Pose {
+        &self.pose
+    }
+    /// Poses since the reset, the start first.
+    pub fn path(&self) -> &[Pose] {
+        &self.path
+    }
+    /// Share of reachable free cells observed, 0..1.
+    pub fn coverage(&self) -> f64 {
+        self.map.covered_cells() as f64 / self.reachable_cells as f64
+    }
+    /// Free cells reachable from the start (the coverage denominator).
+    pub fn reachable_cells(&self) -> u32 {
+        self.reachable_cells
+    }
+    /// Running totals of this episode.
+    pub fn episode(&self) -> &EpisodeStats {
+        &self.episode
+    }
+    /// The occupancy map built so far.
+    pub fn occupancy(&self) -> &OccupancyMap {
+        &self.map
+    }
+    /// The current world.
+    pub fn world(&self) -> &World {
+        &self.world
+    }
+    /// The beam layout.
+    pub fn beams(&self) -> &BeamLayout {
+        &self.layout
+    }
+    /// The configuration.
+    pub fn config(&self) -> &SimConfig {
+        &self.config
+    }
+}
+
+/// K envs stepped together, on the calling thread or across a rayon pool.
+pub struct BatchEnv {
+    envs: Vec<Env>,
+    pool: Option<rayon::ThreadPool>,
+}
+
+impl BatchEnv {
+    /// `envs` stepped on `threads` threads (1 = the calling thread, no pool).
+    pub fn new(envs: Vec<Env>, threads: usize) -> Result<Self, rayon::ThreadPoolBuildError> {
+        let pool = if threads > 1 {
+            Some(
+                rayon::ThreadPoolBuilder::new()
+                    .num_threads(threads)
+                    .build()?,
+            )
+        } else {
+            None
+        };
+        Ok(Self { envs, pool })
+    }
+    /// Number of envs.
+    pub fn len(&self) -> usize {
+        self.envs.len()
+    }
+    /// Whether the batch is empty.
+    pub fn is_empty(&self) -> bool {
+        self.envs.is_empty()
+    }
+    /// The envs.
+    pub fn envs(&self) -> &[Env] {
+        &self.envs
+    }
+    /// The envs, mutably (to reset one).
+    pub fn envs_mut(&mut self) -> &mut [Env] {
+        &mut self.envs
+    }
+    /// Steps env `i` with `actions[i]`, writing its result to `outcomes[i]` (an env's error
+    /// does not stop the others).
+    pub fn step(&mut self, actions: &[[f32; 2]], outcomes: &mut [Result<StepOutcome, StepError>]) {
+        assert_eq!(actions.len(), self.envs.len(), "one action per env");
+        assert_eq!(outcomes.len(), self.envs.len(), "one outcome slot per env");
+        match &self.pool {
+            None => {
+                for ((env, action), out) in
+                    self.envs.iter_mut().zip(actions).zip(outcomes.iter_mut())
+                {
+                    *out = env.step(*action);
+                }
+            }
+            Some(pool) => {
+                use rayon::prelude::*;
+                let envs = &mut self.envs;
+                pool.install(|| {
+                    envs.par_iter_mut()
+                        .zip(actions.par_iter())
+                        .zip(outcomes.par_iter_mut())
+                        .for_each(|((env, action), out)| {
+                            *out = env.step(*action);
+                        })
+                });
+            }
+        }
+    }
+    /// Copies every env's observation into `out` (K x observation length, env-major).
+    pub fn observations(&self, out: &mut [f32]) {
+        let mut offset = 0;
+        for env in &self.envs {
+            let obs = env.observation();
+            out[offset..offset + obs.len()].copy_from_slice(obs);
+            offset += obs.len();
+        }
+    }
+}
