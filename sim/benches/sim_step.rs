@@ -50,10 +50,7 @@ fn wander(obs: &[f32], tick: u64) -> [f32; 2] {
 /// CPU time of the calling thread, seconds: a rate per CPU-second does not suffer from other
 /// processes sharing the machine (wall time is printed beside it).
 fn thread_cpu_s() -> f64 {
-    let mut t = libc::timespec {
-        tv_sec: 0,
-        tv_nsec: 0,
-    };
+    let mut t = libc::timespec { tv_sec: 0, tv_nsec: 0 };
     // SAFETY: clock_gettime writes into the timespec we own.
     unsafe { libc::clock_gettime(libc::CLOCK_THREAD_CPUTIME_ID, &mut t) };
     t.tv_sec as f64 + t.tv_nsec as f64 * 1e-9
@@ -83,18 +80,11 @@ fn run_single(env: &mut Env, steps: u64, seed: &mut u64) -> (f64, f64, u64, u64)
         }
     }
     let cpu_s = thread_cpu_s() - cpu_start;
-    (
-        steps as f64 / cpu_s,
-        steps as f64 / start.elapsed().as_secs_f64(),
-        step_allocations,
-        resets,
-    )
+    (steps as f64 / cpu_s, steps as f64 / start.elapsed().as_secs_f64(), step_allocations, resets)
 }
 
 fn bench_single(name: &str, config: &SimConfig, steps: u64, repetitions: usize) {
-    let truth = maps::builtin("obstacles", config.world.resolution_m)
-        .unwrap()
-        .unwrap();
+    let truth = maps::builtin("obstacles", config.world.resolution_m).unwrap().unwrap();
     let mut env = Env::with_map(config, truth);
     let mut seed = 1;
     env.reset(seed, &Start::Random).unwrap();
@@ -113,17 +103,12 @@ fn bench_single(name: &str, config: &SimConfig, steps: u64, repetitions: usize) 
     let total = steps * repetitions as u64;
     println!("BENCH {name}_per_s {:.0}", median(rates));
     println!("BENCH {name}_per_wall_s {:.0}", median(wall_rates));
-    println!(
-        "BENCH {name}_allocations_per_step {}",
-        allocations as f64 / total as f64
-    );
+    println!("BENCH {name}_allocations_per_step {}", allocations as f64 / total as f64);
     println!("INFO  {name}: {total} steps, {resets} resets (reset time included)");
 }
 
 fn bench_batch(config: &SimConfig, k: usize, threads: usize, ticks: u64, repetitions: usize) {
-    let truth = maps::builtin("obstacles", config.world.resolution_m)
-        .unwrap()
-        .unwrap();
+    let truth = maps::builtin("obstacles", config.world.resolution_m).unwrap().unwrap();
     let envs: Vec<Env> = (0..k)
         .map(|i| {
             let mut env = Env::with_map(config, truth.clone());
@@ -155,10 +140,7 @@ fn bench_batch(config: &SimConfig, k: usize, threads: usize, ticks: u64, repetit
             rates.push((ticks * k as u64) as f64 / start.elapsed().as_secs_f64());
         }
     }
-    println!(
-        "BENCH sim_batch_k{k}_threads{threads}_env_steps_per_s {:.0}",
-        median(rates)
-    );
+    println!("BENCH sim_batch_k{k}_threads{threads}_env_steps_per_s {:.0}", median(rates));
 }
 
 fn main() {

@@ -185,11 +185,7 @@ pub struct EpisodeConfig {
 
 impl Default for WorldConfig {
     fn default() -> Self {
-        Self {
-            map: "simple".into(),
-            resolution_m: 0.1,
-            procedural: ProceduralConfig::default(),
-        }
+        Self { map: "simple".into(), resolution_m: 0.1, procedural: ProceduralConfig::default() }
     }
 }
 
@@ -212,36 +208,19 @@ impl Default for ProceduralConfig {
 
 impl Default for RobotConfig {
     fn default() -> Self {
-        Self {
-            radius_m: 0.18,
-            v_min_mps: 0.0,
-            v_max_mps: 0.4,
-            w_max_radps: 0.4,
-            step_s: 1.0,
-            substep_s: 0.05,
-        }
+        Self { radius_m: 0.18, v_min_mps: 0.0, v_max_mps: 0.4, w_max_radps: 0.4, step_s: 1.0, substep_s: 0.05 }
     }
 }
 
 impl Default for LaserConfig {
     fn default() -> Self {
-        Self {
-            beams: 50,
-            max_range_m: 4.095,
-            fov_deg: 240.0,
-            range_noise_std_m: 0.0,
-        }
+        Self { beams: 50, max_range_m: 4.095, fov_deg: 240.0, range_noise_std_m: 0.0 }
     }
 }
 
 impl Default for OccupancyConfig {
     fn default() -> Self {
-        Self {
-            p_miss: 0.4,
-            p_hit: 0.7,
-            p_min: 0.001,
-            p_max: 0.999,
-        }
+        Self { p_miss: 0.4, p_hit: 0.7, p_min: 0.001, p_max: 0.999 }
     }
 }
 
@@ -278,11 +257,7 @@ struct Checker<'a> {
 impl Checker<'_> {
     fn fail(&mut self, field: &str, message: String) {
         if self.error.is_none() {
-            self.error = Some(ConfigError {
-                file: self.file.into(),
-                field: field.into(),
-                message,
-            });
+            self.error = Some(ConfigError { file: self.file.into(), field: field.into(), message });
         }
     }
 
@@ -308,10 +283,7 @@ impl Checker<'_> {
 
     fn ordered(&mut self, low_field: &str, low: f64, high_field: &str, high: f64) {
         if low > high {
-            self.fail(
-                low_field,
-                format!("must be at most {high_field} ({high}), got {low}"),
-            );
+            self.fail(low_field, format!("must be at most {high_field} ({high}), got {low}"));
         }
     }
 }
@@ -328,27 +300,14 @@ impl SimConfig {
     /// Parses the simulator sections of a TOML document. `file` names the source in errors;
     /// `other_sections` are the top-level sections owned by other crates, which are skipped. Any
     /// other top-level key is an error, as is an unknown field inside a section.
-    pub fn from_toml_str(
-        text: &str,
-        file: &str,
-        other_sections: &[&str],
-    ) -> Result<Self, ConfigError> {
-        let error = |field: &str, message: String| ConfigError {
-            file: file.into(),
-            field: field.into(),
-            message,
-        };
-        let mut table: toml::Table = text
-            .parse()
-            .map_err(|e: toml::de::Error| error("(syntax)", e.to_string()))?;
+    pub fn from_toml_str(text: &str, file: &str, other_sections: &[&str]) -> Result<Self, ConfigError> {
+        let error = |field: &str, message: String| ConfigError { file: file.into(), field: field.into(), message };
+        let mut table: toml::Table = text.parse().map_err(|e: toml::de::Error| error("(syntax)", e.to_string()))?;
         for key in table.keys() {
             if !SIM_SECTIONS.contains(&key.as_str()) && !other_sections.contains(&key.as_str()) {
                 let mut known: Vec<&str> = SIM_SECTIONS.to_vec();
                 known.extend_from_slice(other_sections);
-                return Err(error(
-                    key,
-                    format!("unknown section, expected one of: {}", known.join(", ")),
-                ));
+                return Err(error(key, format!("unknown section, expected one of: {}", known.join(", "))));
             }
         }
         let mut config = SimConfig::default();
@@ -359,9 +318,7 @@ impl SimConfig {
                 "world" => config.world = WorldConfig::deserialize(value).map_err(section)?,
                 "robot" => config.robot = RobotConfig::deserialize(value).map_err(section)?,
                 "laser" => config.laser = LaserConfig::deserialize(value).map_err(section)?,
-                "occupancy" => {
-                    config.occupancy = OccupancyConfig::deserialize(value).map_err(section)?
-                }
+                "occupancy" => config.occupancy = OccupancyConfig::deserialize(value).map_err(section)?,
                 "reward" => config.reward = RewardConfig::deserialize(value).map_err(section)?,
                 "episode" => config.episode = EpisodeConfig::deserialize(value).map_err(section)?,
                 _ => {}
@@ -387,82 +344,38 @@ impl SimConfig {
         let mut c = Checker { file, error: None };
         let w = &self.world;
         if w.map.trim().is_empty() {
-            c.fail(
-                "world.map",
-                "must name a map: simple, obstacles, procedural or a .yaml path".into(),
-            );
+            c.fail("world.map", "must name a map: simple, obstacles, procedural or a .yaml path".into());
         }
         c.range("world.resolution_m", w.resolution_m, 0.01, 1.0);
         let p = &w.procedural;
         c.range("world.procedural.width_min_m", p.width_min_m, 4.0, 100.0);
         c.range("world.procedural.width_max_m", p.width_max_m, 4.0, 100.0);
-        c.ordered(
-            "world.procedural.width_min_m",
-            p.width_min_m,
-            "world.procedural.width_max_m",
-            p.width_max_m,
-        );
+        c.ordered("world.procedural.width_min_m", p.width_min_m, "world.procedural.width_max_m", p.width_max_m);
         c.range("world.procedural.height_min_m", p.height_min_m, 4.0, 100.0);
         c.range("world.procedural.height_max_m", p.height_max_m, 4.0, 100.0);
-        c.ordered(
-            "world.procedural.height_min_m",
-            p.height_min_m,
-            "world.procedural.height_max_m",
-            p.height_max_m,
-        );
-        c.range(
-            "world.procedural.obstacle_density",
-            p.obstacle_density,
-            0.0,
-            0.4,
-        );
-        c.range(
-            "world.procedural.obstacle_side_min_m",
-            p.obstacle_side_min_m,
-            0.1,
-            10.0,
-        );
-        c.range(
-            "world.procedural.obstacle_side_max_m",
-            p.obstacle_side_max_m,
-            0.1,
-            10.0,
-        );
+        c.ordered("world.procedural.height_min_m", p.height_min_m, "world.procedural.height_max_m", p.height_max_m);
+        c.range("world.procedural.obstacle_density", p.obstacle_density, 0.0, 0.4);
+        c.range("world.procedural.obstacle_side_min_m", p.obstacle_side_min_m, 0.1, 10.0);
+        c.range("world.procedural.obstacle_side_max_m", p.obstacle_side_max_m, 0.1, 10.0);
         c.ordered(
             "world.procedural.obstacle_side_min_m",
             p.obstacle_side_min_m,
             "world.procedural.obstacle_side_max_m",
             p.obstacle_side_max_m,
         );
-        c.range_u32(
-            "world.procedural.interior_walls_max",
-            p.interior_walls_max,
-            0,
-            4,
-        );
+        c.range_u32("world.procedural.interior_walls_max", p.interior_walls_max, 0, 4);
         c.range("world.procedural.door_width_m", p.door_width_m, 0.2, 10.0);
         c.range("world.procedural.clearance_m", p.clearance_m, 0.0, 10.0);
         let r = &self.robot;
         c.range_open_low("robot.radius_m", r.radius_m, 0.0, 2.0);
         c.range("robot.v_min_mps", r.v_min_mps, -5.0, 5.0);
         c.range("robot.v_max_mps", r.v_max_mps, -5.0, 5.0);
-        c.ordered(
-            "robot.v_min_mps",
-            r.v_min_mps,
-            "robot.v_max_mps",
-            r.v_max_mps,
-        );
+        c.ordered("robot.v_min_mps", r.v_min_mps, "robot.v_max_mps", r.v_max_mps);
         c.range("robot.w_max_radps", r.w_max_radps, 0.0, 10.0);
         c.range_open_low("robot.substep_s", r.substep_s, 0.0, 1.0);
         c.range_open_low("robot.step_s", r.step_s, 0.0, 60.0);
         if r.step_s / r.substep_s > 10_000.0 {
-            c.fail(
-                "robot.step_s",
-                format!(
-                    "must be at most 10000 sub-steps of robot.substep_s ({})",
-                    r.substep_s
-                ),
-            );
+            c.fail("robot.step_s", format!("must be at most 10000 sub-steps of robot.substep_s ({})", r.substep_s));
         }
         // Largest move in one sub-step must stay below a cell, or collision checks could skip one.
         if r.v_max_mps.abs().max(r.v_min_mps.abs()) * r.substep_s >= w.resolution_m {
@@ -482,62 +395,33 @@ impl SimConfig {
         let o = &self.occupancy;
         c.range_open_low("occupancy.p_miss", o.p_miss, 0.0, 0.5);
         if o.p_miss >= 0.5 {
-            c.fail(
-                "occupancy.p_miss",
-                format!("must be in (0, 0.5), got {}", o.p_miss),
-            );
+            c.fail("occupancy.p_miss", format!("must be in (0, 0.5), got {}", o.p_miss));
         }
         c.range("occupancy.p_hit", o.p_hit, 0.5, 1.0);
         if o.p_hit <= 0.5 || o.p_hit >= 1.0 {
-            c.fail(
-                "occupancy.p_hit",
-                format!("must be in (0.5, 1), got {}", o.p_hit),
-            );
+            c.fail("occupancy.p_hit", format!("must be in (0.5, 1), got {}", o.p_hit));
         }
         if !(o.p_min > 0.0 && o.p_min < o.p_miss) {
-            c.fail(
-                "occupancy.p_min",
-                format!(
-                    "must be in (0, occupancy.p_miss = {}), got {}",
-                    o.p_miss, o.p_min
-                ),
-            );
+            c.fail("occupancy.p_min", format!("must be in (0, occupancy.p_miss = {}), got {}", o.p_miss, o.p_min));
         }
         if !(o.p_max > o.p_hit && o.p_max < 1.0) {
-            c.fail(
-                "occupancy.p_max",
-                format!(
-                    "must be in (occupancy.p_hit = {}, 1), got {}",
-                    o.p_hit, o.p_max
-                ),
-            );
+            c.fail("occupancy.p_max", format!("must be in (occupancy.p_hit = {}, 1), got {}", o.p_hit, o.p_max));
         }
         let rw = &self.reward;
         c.range("reward.k_linear", rw.k_linear, -100.0, 100.0);
         c.range("reward.q_angular", rw.q_angular, -100.0, 100.0);
         c.range("reward.d_range", rw.d_range, -100.0, 100.0);
         c.range("reward.f_explored", rw.f_explored, -100.0, 100.0);
-        c.range(
-            "reward.collision_penalty",
-            rw.collision_penalty,
-            -1.0e6,
-            0.0,
-        );
+        c.range("reward.collision_penalty", rw.collision_penalty, -1.0e6, 0.0);
         let e = &self.episode;
         c.range_u32("episode.max_steps", e.max_steps, 1, 1_000_000);
         c.range_open_low("episode.explored_coverage", e.explored_coverage, 0.0, 1.0);
-        c.range_u32(
-            "episode.bump_identical_poses",
-            e.bump_identical_poses,
-            2,
-            100,
-        );
+        c.range_u32("episode.bump_identical_poses", e.bump_identical_poses, 2, 100);
         match &e.start {
             StartConfig::Named(name) if name == "random" => {}
-            StartConfig::Named(name) => c.fail(
-                "episode.start",
-                format!("must be \"random\" or [x_m, y_m, theta_rad], got \"{name}\""),
-            ),
+            StartConfig::Named(name) => {
+                c.fail("episode.start", format!("must be \"random\" or [x_m, y_m, theta_rad], got \"{name}\""))
+            }
             StartConfig::Pose(pose) => {
                 if !pose.iter().all(|v| v.is_finite()) {
                     c.fail("episode.start", format!("must be finite, got {pose:?}"));

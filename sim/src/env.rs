@@ -31,10 +31,7 @@ impl World {
     /// Wraps a ground truth for a robot of `radius_m`.
     pub fn new(truth: GroundTruth, radius_m: f64) -> Self {
         let collision = Arc::new(CollisionGrid::new(&truth, radius_m));
-        Self {
-            truth: Arc::new(truth),
-            collision,
-        }
+        Self { truth: Arc::new(truth), collision }
     }
 }
 
@@ -44,10 +41,7 @@ pub enum MapSource {
     /// One fixed map for every episode.
     Fixed(World),
     /// A new procedural room at every reset, drawn from the reset seed.
-    Procedural {
-        config: ProceduralConfig,
-        resolution_m: f64,
-    },
+    Procedural { config: ProceduralConfig, resolution_m: f64 },
 }
 
 /// Where an episode starts.
@@ -146,15 +140,8 @@ pub enum ResetError {
     #[error("start pose ({x_m}, {y_m}) is outside map `{map}`")]
     StartOutsideMap { map: String, x_m: f64, y_m: f64 },
     /// The robot's disk at the given start pose overlaps an occupied cell.
-    #[error(
-        "start pose ({x_m}, {y_m}) on map `{map}` overlaps an obstacle (robot radius {radius_m} m)"
-    )]
-    StartInCollision {
-        map: String,
-        x_m: f64,
-        y_m: f64,
-        radius_m: f64,
-    },
+    #[error("start pose ({x_m}, {y_m}) on map `{map}` overlaps an obstacle (robot radius {radius_m} m)")]
+    StartInCollision { map: String, x_m: f64, y_m: f64, radius_m: f64 },
     /// No collision-free pose was found by random draws.
     #[error("map `{map}`: no collision-free start pose found in {attempts} random draws")]
     NoFreePose { map: String, attempts: u32 },
@@ -206,22 +193,16 @@ impl Env {
     pub fn new(config: &SimConfig, source: MapSource) -> Result<Self, GridError> {
         let world = match &source {
             MapSource::Fixed(world) => world.clone(),
-            MapSource::Procedural {
-                config: p,
-                resolution_m,
-            } => World::new(
-                maps::procedural(p, *resolution_m, 0)?,
-                config.robot.radius_m,
-            ),
+            MapSource::Procedural { config: p, resolution_m } => {
+                World::new(maps::procedural(p, *resolution_m, 0)?, config.robot.radius_m)
+            }
         };
         let beams = config.laser.beams as usize;
         let map = OccupancyMap::new(&world.truth, &config.occupancy);
         let range_noise = (config.laser.range_noise_std_m > 0.0)
             .then(|| Normal::new(0.0, config.laser.range_noise_std_m).expect("validated std"));
         Ok(Self {
-            substeps: (config.robot.step_s / config.robot.substep_s)
-                .round()
-                .max(1.0) as u32,
+            substeps: (config.robot.step_s / config.robot.substep_s).round().max(1.0) as u32,
             layout: BeamLayout::new(beams, config.laser.fov_deg, config.laser.max_range_m),
             config: config.clone(),
             source,
@@ -251,25 +232,17 @@ impl Env {
     pub fn reset(&mut self, seed: u64, start: &Start) -> Result<&[f32], ResetError> {
         self.rng = ChaCha8Rng::seed_from_u64(seed);
         let mut truth_changed = false;
-        if let MapSource::Procedural {
-            config,
-            resolution_m,
-        } = &self.source
-        {
+        if let MapSource::Procedural { config, resolution_m } = &self.source {
             truth_changed = true;
             let truth = maps::procedural(config, *resolution_m, seed)?;
             self.world = World::new(truth, self.config.robot.radius_m);
-            if self.map.width() != self.world.truth.width()
-                || self.map.height() != self.world.truth.height()
-            {
+            if self.map.width() != self.world.truth.width() || self.map.height() != self.world.truth.height() {
                 self.map = OccupancyMap::new(&self.world.truth, &self.config.occupancy);
             }
         }
         self.pose = self.start_pose(start)?;
         let truth = &self.world.truth;
-        let (ix, iy) = truth
-            .cell_of(&Point2::from(self.pose.translation.vector))
-            .expect("checked start");
+        let (ix, iy) = truth.cell_of(&Point2::from(self.pose.translation.vector)).expect("checked start");
         let start_component = truth.component(truth.index(ix, iy));
         self.reachable_cells = truth.component_cells(start_component);
         self.map.reset_for(truth, start_component, truth_changed);
@@ -289,13 +262,8 @@ impl Env {
         match start {
             Start::Pose(p) => {
                 let center = Point2::from(p.translation.vector);
-                if !center.coords.iter().all(|v| v.is_finite()) || truth.cell_of(&center).is_none()
-                {
-                    return Err(ResetError::StartOutsideMap {
-                        map: truth.name().into(),
-                        x_m: center.x,
-                        y_m: center.y,
-                    });
+                if !center.coords.iter().all(|v| v.is_finite()) || truth.cell_of(&center).is_none() {
+                    return Err(ResetError::StartOutsideMap { map: truth.name().into(), x_m: center.x, y_m: center.y });
                 }
                 if self.world.collision.overlaps(truth, &center) {
                     return Err(ResetError::StartInCollision {
@@ -312,9 +280,7 @@ impl Env {
                 for _ in 0..START_DRAWS_MAX {
                     let x = self.rng.random_range(low.x..high.x);
                     let y = self.rng.random_range(low.y..high.y);
-                    let theta = self
-                        .rng
-                        .random_range(-std::f64::consts::PI..std::f64::consts::PI);
+                    let theta = self.rng.random_range(-std::f64::consts::PI..std::f64::consts::PI);
                     let center = Point2::new(x, y);
                     let Some((ix, iy)) = truth.cell_of(&center) else {
                         continue;
@@ -326,10 +292,7 @@ impl Env {
                     }
                     return Ok(pose(x, y, theta));
                 }
-                Err(ResetError::NoFreePose {
-                    map: truth.name().into(),
-                    attempts: START_DRAWS_MAX,
-                })
+                Err(ResetError::NoFreePose { map: truth.name().into(), attempts: START_DRAWS_MAX })
             }
         }
     }
@@ -344,23 +307,11 @@ impl Env {
             let direction = self.layout.direction(&self.pose.rotation, k);
             let range_m = match self.range_noise {
                 // One traversal: the beam marks the cells it passes as it goes.
-                None => {
-                    self.map
-                        .insert_beam(truth, &origin, direction, max_range_m)
-                        .range_m
-                }
+                None => self.map.insert_beam(truth, &origin, direction, max_range_m).range_m,
                 Some(noise) => {
                     let reading = cast(truth, &origin, direction, max_range_m, |_| {});
-                    let noisy = reading
-                        .range_m
-                        .map(|r| (r + noise.sample(&mut self.rng)).clamp(0.0, max_range_m));
-                    self.map.insert_ray(
-                        truth,
-                        &origin,
-                        direction,
-                        noisy.unwrap_or(max_range_m),
-                        noisy.is_some(),
-                    );
+                    let noisy = reading.range_m.map(|r| (r + noise.sample(&mut self.rng)).clamp(0.0, max_range_m));
+                    self.map.insert_ray(truth, &origin, direction, noisy.unwrap_or(max_range_m), noisy.is_some());
                     noisy
                 }
             };
@@ -386,20 +337,8 @@ impl Env {
         let v = (action[0] as f64).clamp(robot.v_min_mps, robot.v_max_mps);
         let w = (action[1] as f64).clamp(-robot.w_max_radps, robot.w_max_radps);
         let before = self.pose;
-        let motion = drive(
-            &mut self.pose,
-            v,
-            w,
-            robot.step_s,
-            self.substeps,
-            &self.world.truth,
-            &self.world.collision,
-        );
-        self.same_pose_run = if self.pose == before {
-            self.same_pose_run + 1
-        } else {
-            1
-        };
+        let motion = drive(&mut self.pose, v, w, robot.step_s, self.substeps, &self.world.truth, &self.world.collision);
+        self.same_pose_run = if self.pose == before { self.same_pose_run + 1 } else { 1 };
         self.path.push(self.pose);
         let explored = self.scan();
         let coverage = self.coverage();
@@ -509,15 +448,7 @@ pub struct BatchEnv {
 impl BatchEnv {
     /// `envs` stepped on `threads` threads (1 = the calling thread, no pool).
     pub fn new(envs: Vec<Env>, threads: usize) -> Result<Self, rayon::ThreadPoolBuildError> {
-        let pool = if threads > 1 {
-            Some(
-                rayon::ThreadPoolBuilder::new()
-                    .num_threads(threads)
-                    .build()?,
-            )
-        } else {
-            None
-        };
+        let pool = if threads > 1 { Some(rayon::ThreadPoolBuilder::new().num_threads(threads).build()?) } else { None };
         Ok(Self { envs, pool })
     }
     /// Number of envs.
@@ -543,9 +474,7 @@ impl BatchEnv {
         assert_eq!(outcomes.len(), self.envs.len(), "one outcome slot per env");
         match &self.pool {
             None => {
-                for ((env, action), out) in
-                    self.envs.iter_mut().zip(actions).zip(outcomes.iter_mut())
-                {
+                for ((env, action), out) in self.envs.iter_mut().zip(actions).zip(outcomes.iter_mut()) {
                     *out = env.step(*action);
                 }
             }
@@ -553,12 +482,11 @@ impl BatchEnv {
                 use rayon::prelude::*;
                 let envs = &mut self.envs;
                 pool.install(|| {
-                    envs.par_iter_mut()
-                        .zip(actions.par_iter())
-                        .zip(outcomes.par_iter_mut())
-                        .for_each(|((env, action), out)| {
+                    envs.par_iter_mut().zip(actions.par_iter()).zip(outcomes.par_iter_mut()).for_each(
+                        |((env, action), out)| {
                             *out = env.step(*action);
-                        })
+                        },
+                    )
                 });
             }
         }

@@ -11,21 +11,10 @@ use nalgebra::{Point2, Vector2};
 pub enum GridError {
     /// Width or height is zero or too large.
     #[error("map `{name}`: size {width} x {height} cells is outside 1..={max} per side")]
-    Size {
-        name: String,
-        width: usize,
-        height: usize,
-        max: usize,
-    },
+    Size { name: String, width: usize, height: usize, max: usize },
     /// The cell vector does not match the size.
     #[error("map `{name}`: {got} cells given for a {width} x {height} grid ({expected} expected)")]
-    CellCount {
-        name: String,
-        width: usize,
-        height: usize,
-        expected: usize,
-        got: usize,
-    },
+    CellCount { name: String, width: usize, height: usize, expected: usize, got: usize },
     /// The resolution is not a positive finite number.
     #[error("map `{name}`: resolution must be a positive number of metres, got {resolution_m}")]
     Resolution { name: String, resolution_m: f64 },
@@ -50,6 +39,7 @@ pub struct GroundTruth {
     width: usize,
     height: usize,
     resolution_m: f64,
+    inverse_resolution: f64,
     origin_m: Vector2<f64>,
     /// 1 = occupied, 0 = free; row-major from the bottom row.
     occupied: Vec<u8>,
@@ -73,30 +63,16 @@ impl GroundTruth {
     ) -> Result<Self, GridError> {
         let name = name.into();
         if width == 0 || height == 0 || width > GRID_SIDE_MAX || height > GRID_SIDE_MAX {
-            return Err(GridError::Size {
-                name,
-                width,
-                height,
-                max: GRID_SIDE_MAX,
-            });
+            return Err(GridError::Size { name, width, height, max: GRID_SIDE_MAX });
         }
         if occupied.len() != width * height {
-            return Err(GridError::CellCount {
-                name,
-                width,
-                height,
-                expected: width * height,
-                got: occupied.len(),
-            });
+            return Err(GridError::CellCount { name, width, height, expected: width * height, got: occupied.len() });
         }
         if !(resolution_m.is_finite() && resolution_m > 0.0) {
             return Err(GridError::Resolution { name, resolution_m });
         }
         if !origin_m.iter().all(|v| v.is_finite()) {
-            return Err(GridError::Origin {
-                name,
-                origin: origin_m,
-            });
+            return Err(GridError::Origin { name, origin: origin_m });
         }
         if occupied.iter().all(|&o| o) {
             return Err(GridError::NoFreeCell { name });
@@ -111,6 +87,7 @@ impl GroundTruth {
             width,
             height,
             resolution_m,
+            inverse_resolution: 1.0 / resolution_m,
             origin_m: Vector2::new(origin_m[0], origin_m[1]),
             occupied,
             component,
@@ -134,6 +111,11 @@ impl GroundTruth {
     /// Cell side, metres.
     pub fn resolution_m(&self) -> f64 {
         self.resolution_m
+    }
+    /// Cells per metre (1 / resolution), for multiplying instead of dividing on hot paths.
+    #[inline]
+    pub fn inverse_resolution(&self) -> f64 {
+        self.inverse_resolution
     }
     /// World position of the grid's lower-left corner, metres.
     pub fn origin_m(&self) -> Vector2<f64> {
@@ -168,18 +150,16 @@ impl GroundTruth {
     }
     /// The cell containing a world point, if inside the grid.
     pub fn cell_of(&self, point: &Point2<f64>) -> Option<(usize, usize)> {
-        let g = (point.coords - self.origin_m) / self.resolution_m;
-        let (ix, iy) = (g.x.floor(), g.y.floor());
-        if ix < 0.0 || iy < 0.0 || ix >= self.width as f64 || iy >= self.height as f64 {
+        let g = (point.coords - self.origin_m) * self.inverse_resolution;
+        // Compare before converting: also rejects NaN. `floor` is a libm call on baseline x86-64.
+        if !(g.x >= 0.0 && g.y >= 0.0 && g.x < self.width as f64 && g.y < self.height as f64) {
             return None;
         }
-        Some((ix as usize, iy as usize))
+        Some((g.x as usize, g.y as usize))
     }
     /// World position of the centre of cell `(ix, iy)`.
     pub fn cell_center(&self, ix: usize, iy: usize) -> Point2<f64> {
-        Point2::from(
-            self.origin_m + Vector2::new(ix as f64 + 0.5, iy as f64 + 0.5) * self.resolution_m,
-        )
+        Point2::from(self.origin_m + Vector2::new(ix as f64 + 0.5, iy as f64 + 0.5) * self.resolution_m)
     }
     /// World extent of the grid: (lower-left, upper-right) corners, metres.
     pub fn bounds_m(&self) -> (Point2<f64>, Point2<f64>) {
@@ -261,13 +241,7 @@ impl GridPainter {
     pub fn new(width_m: f64, height_m: f64, resolution_m: f64, origin_m: [f64; 2]) -> Self {
         let width = (width_m / resolution_m).round().max(1.0) as usize;
         let height = (height_m / resolution_m).round().max(1.0) as usize;
-        Self {
-            width,
-            height,
-            resolution_m,
-            origin_m,
-            occupied: vec![false; width * height],
-        }
+        Self { width, height, resolution_m, origin_m, occupied: vec![false; width * height] }
     }
 
     /// Marks every cell whose centre lies in `[x0, x1] x [y0, y1]` (metres) as occupied.
@@ -291,13 +265,6 @@ impl GridPainter {
 
     /// Finishes the grid.
     pub fn build(self, name: impl Into<String>) -> Result<GroundTruth, GridError> {
-        GroundTruth::new(
-            name,
-            self.width,
-            self.height,
-            self.resolution_m,
-            self.origin_m,
-            self.occupied,
-        )
+        GroundTruth::new(name, self.width, self.height, self.resolution_m, self.origin_m, self.occupied)
     }
 }

@@ -31,17 +31,41 @@ pub fn traverse(
     visit: impl FnMut(usize) -> bool,
 ) -> RayEnd {
     let res = truth.resolution_m();
-    let g = (origin.coords - truth.origin_m()) / res;
-    let t_end = length_m / res;
-    let end_x = g.x + direction[0] * t_end;
-    let end_y = g.y + direction[1] * t_end;
-    if end_x >= 0.0 && end_y >= 0.0 && end_x < truth.width() as f64 && end_y < truth.height() as f64
-    {
+    let inv_res = truth.inverse_resolution();
+    let g = (origin.coords - truth.origin_m()) * inv_res;
+    let (w, h) = (truth.width() as f64, truth.height() as f64);
+    let [dx, dy] = direction;
+    // Where the ray leaves the grid (cells along the ray); the walk stops just short of it.
+    // One division per axis per beam; everything after multiplies.
+    let (inv_dx, inv_dy) = (1.0 / dx, 1.0 / dy);
+    let leave = |g: f64, d: f64, inv_d: f64, side: f64| {
+        if d > 0.0 {
+            (side - g) * inv_d
+        } else if d < 0.0 {
+            -g * inv_d
+        } else {
+            f64::INFINITY
+        }
+    };
+    let t_leave = leave(g.x, dx, inv_dx, w).min(leave(g.y, dy, inv_dy, h));
+    let t_end = length_m * inv_res;
+    let clipped = t_end >= t_leave - LEAVE_MARGIN;
+    let t_walk = if clipped { t_leave - LEAVE_MARGIN } else { t_end };
+    let end_x = g.x + dx * t_walk;
+    let end_y = g.y + dy * t_walk;
+    if t_walk >= 0.0 && end_x >= 0.0 && end_y >= 0.0 && end_x < w && end_y < h {
         // Both ends inside, so the whole segment is: no bounds checks needed.
-        return walk_major_axis(truth, [g.x, g.y], [end_x, end_y], direction, visit);
+        let inv_du = if dx.abs() >= dy.abs() { inv_dx } else { inv_dy };
+        return match walk_major_axis(truth, [g.x, g.y], [end_x, end_y], direction, inv_du, visit) {
+            RayEnd::Reached if clipped => RayEnd::LeftGrid(t_leave * res),
+            end => end,
+        };
     }
     traverse_cells(truth, origin, direction, length_m, visit)
 }
+
+/// How far short of the grid's edge (in cells) a clipped walk ends.
+const LEAVE_MARGIN: f64 = 1e-9;
 
 /// The cell-by-cell traversal (Amanatides and Woo) with grid-edge checks: the reference for
 /// [`traverse`], and its path for segments that may leave the grid.
@@ -56,10 +80,7 @@ pub fn traverse_cells(
     let (w, h) = (truth.width() as i64, truth.height() as i64);
     let g = (origin.coords - truth.origin_m()) / res;
     let (mut ix, mut iy) = (floor_isize(g.x) as i64, floor_isize(g.y) as i64);
-    debug_assert!(
-        ix >= 0 && iy >= 0 && ix < w && iy < h,
-        "ray origin outside the grid"
-    );
+    debug_assert!(ix >= 0 && iy >= 0 && ix < w && iy < h, "ray origin outside the grid");
     let t_end = length_m / res;
     let [dx, dy] = direction;
     let (step_x, t_delta_x, mut t_next_x) = axis(g.x, ix, dx);
@@ -101,6 +122,7 @@ fn walk_major_axis(
     start: [f64; 2],
     end: [f64; 2],
     direction: [f64; 2],
+    inv_du: f64,
     mut visit: impl FnMut(usize) -> bool,
 ) -> RayEnd {
     let res = truth.resolution_m();
@@ -112,7 +134,7 @@ fn walk_major_axis(
     let (stride_u, stride_v) = if x_major { (1isize, w) } else { (w, 1isize) };
     let su: isize = if du >= 0.0 { 1 } else { -1 };
     let sv: isize = if dv >= 0.0 { 1 } else { -1 };
-    let slope = if du != 0.0 { dv / du.abs() } else { 0.0 };
+    let slope = if du != 0.0 { dv * inv_du.abs() } else { 0.0 };
     let (u0, v0) = (start[u], start[v]);
     let (mut iu, mut iv) = (floor_isize(u0), floor_isize(v0));
     let iu_end = floor_isize(end[u]);
@@ -154,11 +176,7 @@ fn walk_major_axis(
     let first_boundary = if su > 0 { iu as f64 + 1.0 } else { iu as f64 };
     let mut m_exit = v0 * sv as f64 + (first_boundary - u0).abs() * slope_m;
     let m_end = end[v] * sv as f64;
-    let mut m_boundary = if sv > 0 {
-        iv as f64 + 1.0
-    } else {
-        -(iv as f64)
-    };
+    let mut m_boundary = if sv > 0 { iv as f64 + 1.0 } else { -(iv as f64) };
     let stride_minor = sv * stride_v;
     let stride_major = su * stride_u;
     // One column per iteration; a segment inside the grid spans at most `width + height` columns.
@@ -220,18 +238,11 @@ impl BeamLayout {
         let fov = fov_deg.to_radians();
         let offsets = (0..beams)
             .map(|k| {
-                let a = if beams == 1 {
-                    0.0
-                } else {
-                    -0.5 * fov + fov * k as f64 / (beams - 1) as f64
-                };
+                let a = if beams == 1 { 0.0 } else { -0.5 * fov + fov * k as f64 / (beams - 1) as f64 };
                 UnitComplex::new(a)
             })
             .collect();
-        Self {
-            offsets,
-            max_range_m,
-        }
+        Self { offsets, max_range_m }
     }
     /// Number of beams.
     pub fn beams(&self) -> usize {
@@ -284,17 +295,8 @@ pub fn cast(
         }
     });
     match end {
-        RayEnd::Stopped(t) if t <= max_range_m => BeamReading {
-            range_m: Some(t),
-            hit_cell,
-        },
-        RayEnd::LeftGrid(t) if t <= max_range_m => BeamReading {
-            range_m: Some(t),
-            hit_cell: None,
-        },
-        _ => BeamReading {
-            range_m: None,
-            hit_cell: None,
-        },
+        RayEnd::Stopped(t) if t <= max_range_m => BeamReading { range_m: Some(t), hit_cell },
+        RayEnd::LeftGrid(t) if t <= max_range_m => BeamReading { range_m: Some(t), hit_cell: None },
+        _ => BeamReading { range_m: None, hit_cell: None },
     }
 }

@@ -33,10 +33,7 @@ use std::path::{Path, PathBuf};
 pub enum WorldError {
     /// A built-in map failed to build (a resolution that leaves no free cell, say).
     #[error("built-in map `{name}`: {source}")]
-    Builtin {
-        name: String,
-        source: grid::GridError,
-    },
+    Builtin { name: String, source: grid::GridError },
     /// The map file is bad.
     #[error(transparent)]
     File(#[from] ros_map::MapFileError),
@@ -50,35 +47,23 @@ pub enum WorldError {
 
 /// Resolves a map name (`simple`, `obstacles`, `procedural`, or a ROS YAML path, relative to
 /// `base_dir`) to a map source for a robot of the configured radius.
-pub fn load_map_source(
-    config: &config::SimConfig,
-    name: &str,
-    base_dir: &Path,
-) -> Result<env::MapSource, WorldError> {
+pub fn load_map_source(config: &config::SimConfig, name: &str, base_dir: &Path) -> Result<env::MapSource, WorldError> {
     let radius_m = config.robot.radius_m;
     if name == "procedural" {
         // Build one now so a bad generator setting fails at start-up, not in the first episode.
-        maps::procedural(&config.world.procedural, config.world.resolution_m, 0)
-            .map_err(WorldError::Procedural)?;
+        maps::procedural(&config.world.procedural, config.world.resolution_m, 0).map_err(WorldError::Procedural)?;
         return Ok(env::MapSource::Procedural {
             config: config.world.procedural.clone(),
             resolution_m: config.world.resolution_m,
         });
     }
     if let Some(built) = maps::builtin(name, config.world.resolution_m) {
-        let truth = built.map_err(|source| WorldError::Builtin {
-            name: name.into(),
-            source,
-        })?;
+        let truth = built.map_err(|source| WorldError::Builtin { name: name.into(), source })?;
         return Ok(env::MapSource::Fixed(env::World::new(truth, radius_m)));
     }
     if name.ends_with(".yaml") || name.ends_with(".yml") {
         let path = PathBuf::from(name);
-        let path = if path.is_absolute() {
-            path
-        } else {
-            base_dir.join(path)
-        };
+        let path = if path.is_absolute() { path } else { base_dir.join(path) };
         let truth = ros_map::load_ros_map(&path)?;
         return Ok(env::MapSource::Fixed(env::World::new(truth, radius_m)));
     }

@@ -36,12 +36,7 @@ pub const BUILTIN_MAPS: &[&str] = &["simple", "obstacles"];
 /// An empty walled room with interior `width_m x height_m`.
 fn walled_room(width_m: f64, height_m: f64, resolution_m: f64) -> GridPainter {
     let t = WALL_THICKNESS_M;
-    let mut painter = GridPainter::new(
-        width_m + 2.0 * t,
-        height_m + 2.0 * t,
-        resolution_m,
-        [-t, -t],
-    );
+    let mut painter = GridPainter::new(width_m + 2.0 * t, height_m + 2.0 * t, resolution_m, [-t, -t]);
     painter.fill_rect_m(-t, -t, width_m + t, 0.0);
     painter.fill_rect_m(-t, height_m, width_m + t, height_m + t);
     painter.fill_rect_m(-t, -t, 0.0, height_m + t);
@@ -78,12 +73,7 @@ struct Rect {
 
 impl Rect {
     fn inflated(&self, by: f64) -> Rect {
-        Rect {
-            x0: self.x0 - by,
-            y0: self.y0 - by,
-            x1: self.x1 + by,
-            y1: self.y1 + by,
-        }
+        Rect { x0: self.x0 - by, y0: self.y0 - by, x1: self.x1 + by, y1: self.y1 + by }
     }
     fn intersects(&self, other: &Rect) -> bool {
         self.x0 < other.x1 && other.x0 < self.x1 && self.y0 < other.y1 && other.y0 < self.y1
@@ -94,11 +84,7 @@ impl Rect {
 /// (one vertical, one horizontal, with a door in every segment between crossings, so all rooms
 /// connect), and boxes kept `clearance_m` from walls and each other until `obstacle_density` of
 /// the floor is covered. Deterministic in `(config, resolution_m, seed)`.
-pub fn procedural(
-    config: &ProceduralConfig,
-    resolution_m: f64,
-    seed: u64,
-) -> Result<GroundTruth, GridError> {
+pub fn procedural(config: &ProceduralConfig, resolution_m: f64, seed: u64) -> Result<GroundTruth, GridError> {
     let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0x9e37_79b9_7f4a_7c15);
     let snap = |v: f64| (v / resolution_m).round() * resolution_m;
     let width_m = snap(rng.random_range(config.width_min_m..=config.width_max_m));
@@ -141,37 +127,17 @@ pub fn procedural(
                     continue;
                 }
                 let r = if vertical {
-                    Rect {
-                        x0: at - wall_half,
-                        y0: p0,
-                        x1: at + wall_half,
-                        y1: p1,
-                    }
+                    Rect { x0: at - wall_half, y0: p0, x1: at + wall_half, y1: p1 }
                 } else {
-                    Rect {
-                        x0: p0,
-                        y0: at - wall_half,
-                        x1: p1,
-                        y1: at + wall_half,
-                    }
+                    Rect { x0: p0, y0: at - wall_half, x1: p1, y1: at + wall_half }
                 };
                 room.fill_rect_m(r.x0, r.y0, r.x1, r.y1);
             }
             // Keep boxes out of the door and away from the whole wall line.
             let whole = if vertical {
-                Rect {
-                    x0: at - wall_half,
-                    y0: s0,
-                    x1: at + wall_half,
-                    y1: s1,
-                }
+                Rect { x0: at - wall_half, y0: s0, x1: at + wall_half, y1: s1 }
             } else {
-                Rect {
-                    x0: s0,
-                    y0: at - wall_half,
-                    x1: s1,
-                    y1: at + wall_half,
-                }
+                Rect { x0: s0, y0: at - wall_half, x1: s1, y1: at + wall_half }
             };
             blocked.push(whole);
         }
@@ -200,18 +166,9 @@ pub fn procedural(
         }
         let x0 = snap(rng.random_range(clearance..x_high));
         let y0 = snap(rng.random_range(clearance..y_high));
-        let candidate = Rect {
-            x0,
-            y0,
-            x1: x0 + w,
-            y1: y0 + h,
-        };
+        let candidate = Rect { x0, y0, x1: x0 + w, y1: y0 + h };
         let grown = candidate.inflated(clearance);
-        if boxes
-            .iter()
-            .chain(blocked.iter())
-            .any(|b| b.intersects(&grown))
-        {
+        if boxes.iter().chain(blocked.iter()).any(|b| b.intersects(&grown)) {
             continue;
         }
         boxes.push(candidate);

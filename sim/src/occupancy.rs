@@ -72,7 +72,9 @@ pub struct OccupancyMap {
     probability: Vec<f64>,
     /// Fall of a cell's probability when a miss (index 0) or a hit (index 1) is applied at each
     /// level: one lookup per updated cell gives its share of E.
-    fall: [Vec<f64>; 2],
+    /// `fall[level - low]` for a miss, `fall[levels + level - low]` for a hit.
+    fall: Vec<f64>,
+    levels: usize,
     /// The words of an all-unknown map, built for `base_component` (reset is one copy).
     base_words: Vec<u32>,
     base_component: u32,
@@ -88,25 +90,25 @@ impl OccupancyMap {
         let scale = logit(config.p_min).abs().max(logit(config.p_max).abs()) / LEVELS;
         let q = |p: f64| (logit(p) / scale).round() as i16;
         let (low, high) = (q(config.p_min), q(config.p_max));
-        let probability: Vec<f64> = (low as i32..=high as i32)
-            .map(|level| 1.0 / (1.0 + (-(level as f64) * scale).exp()))
-            .collect();
+        let probability: Vec<f64> =
+            (low as i32..=high as i32).map(|level| 1.0 / (1.0 + (-(level as f64) * scale).exp())).collect();
         let fall_for = |delta: i16| -> Vec<f64> {
             (low as i32..=high as i32)
                 .map(|level| {
                     let after = (level + delta as i32).clamp(low as i32, high as i32);
-                    probability[(level - low as i32) as usize]
-                        - probability[(after - low as i32) as usize]
+                    probability[(level - low as i32) as usize] - probability[(after - low as i32) as usize]
                 })
                 .collect()
         };
-        let fall = [fall_for(q(config.p_miss)), fall_for(q(config.p_hit))];
+        let levels = probability.len();
+        let fall = [fall_for(q(config.p_miss)), fall_for(q(config.p_hit))].concat();
         let cells = truth.cell_count();
         let mut map = Self {
             width: truth.width(),
             height: truth.height(),
             word: vec![0; cells],
-            touched: vec![0; cells],
+            // One spare slot: the beam loop writes an index before deciding to keep it.
+            touched: vec![0; cells + 1],
             touched_len: 0,
             tag: 1,
             miss: q(config.p_miss),
@@ -115,6 +117,7 @@ impl OccupancyMap {
             high,
             probability,
             fall,
+            levels,
             base_words: Vec::new(),
             base_component: crate::grid::OCCUPIED_COMPONENT,
             observed_cells: 0,
@@ -146,11 +149,7 @@ impl OccupancyMap {
 
     /// [`OccupancyMap::reset`] for a ground truth that differs from the last one.
     pub fn reset_for(&mut self, truth: &GroundTruth, coverage_component: u32, truth_changed: bool) {
-        assert_eq!(
-            (truth.width(), truth.height()),
-            (self.width, self.height),
-            "map size"
-        );
+        assert_eq!((truth.width(), truth.height()), (self.width, self.height), "map size");
         if truth_changed || coverage_component != self.base_component {
             self.rebuild_base(truth, coverage_component);
         }
@@ -232,11 +231,12 @@ impl OccupancyMap {
                 hit_cell = Some(cell);
                 return true;
             }
-            if w & TAG_MASK != tag {
-                word[cell] = (w & !TAG_MASK) | tag;
-                touched[touched_len] = cell as u32;
-                touched_len += 1;
-            }
+            // Branch-free: whether a beam already passed this cell in this scan is unpredictable
+            // near the robot. Always tag it and write its index; keep the index only if new.
+            let is_new = (w & TAG_MASK != tag) as usize;
+            word[cell] = (w & !TAG_MASK) | tag;
+            touched[touched_len] = cell as u32;
+            touched_len += is_new;
             false
         });
         self.touched_len = touched_len;
@@ -244,18 +244,9 @@ impl OccupancyMap {
             self.mark_hit(cell);
         }
         match end {
-            RayEnd::Stopped(t) => BeamReading {
-                range_m: Some(t),
-                hit_cell,
-            },
-            RayEnd::LeftGrid(t) => BeamReading {
-                range_m: Some(t),
-                hit_cell: None,
-            },
-            RayEnd::Reached => BeamReading {
-                range_m: None,
-                hit_cell: None,
-            },
+            RayEnd::Stopped(t) => BeamReading { range_m: Some(t), hit_cell },
+            RayEnd::LeftGrid(t) => BeamReading { range_m: Some(t), hit_cell: None },
+            RayEnd::Reached => BeamReading { range_m: None, hit_cell: None },
         }
     }
 
@@ -313,28 +304,25 @@ impl OccupancyMap {
     /// Applies the pending scan and returns what it did.
     #[inline]
     pub fn apply_scan(&mut self) -> ScanUpdate {
-        let mut update = ScanUpdate {
-            cells_updated: self.touched_len as u32,
-            ..ScanUpdate::default()
-        };
+        let mut update = ScanUpdate { cells_updated: self.touched_len as u32, ..ScanUpdate::default() };
         let mut explored = 0.0;
         let mut covered = 0u32;
         let (low, high) = (self.low as i32, self.high as i32);
+        let (miss, hit) = (self.miss as i32, self.hit as i32);
+        let (fall, levels) = (&self.fall[..], self.levels);
         let word = &mut self.word[..];
         for &cell in &self.touched[..self.touched_len] {
             let cell = cell as usize;
             let w = word[cell];
             let before = level_of(w) as i32;
             let is_hit = (w & PENDING_HIT != 0) as usize;
-            let delta = if is_hit == 1 { self.hit } else { self.miss } as i32;
-            let after = (before + delta).clamp(low, high);
-            explored += self.fall[is_hit][(before - low) as usize];
+            let after = (before + if is_hit == 1 { hit } else { miss }).clamp(low, high);
+            explored += fall[is_hit * levels + (before - low) as usize];
             let first_seen = w & OBSERVED == 0;
             update.cells_first_seen += first_seen as u32;
             covered += (first_seen && w & COUNTS_FOR_COVERAGE != 0) as u32;
-            word[cell] = ((after as i16 as u16 as u32) << LEVEL_SHIFT)
-                | (w & (FLAGS | TAG_MASK) & !PENDING_HIT)
-                | OBSERVED;
+            word[cell] =
+                ((after as i16 as u16 as u32) << LEVEL_SHIFT) | (w & (FLAGS | TAG_MASK) & !PENDING_HIT) | OBSERVED;
         }
         update.explored = explored;
         self.mass -= update.explored;

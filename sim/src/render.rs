@@ -15,11 +15,7 @@ struct Canvas {
 
 impl Canvas {
     fn new(width: usize, height: usize) -> Self {
-        Self {
-            width,
-            height,
-            rgb: vec![255; width * height * 3],
-        }
+        Self { width, height, rgb: vec![255; width * height * 3] }
     }
     fn put(&mut self, x: i64, y: i64, color: [u8; 3]) {
         if x >= 0 && y >= 0 && (x as usize) < self.width && (y as usize) < self.height {
@@ -124,11 +120,7 @@ pub fn render_png(
                     let border = px == 0 || py == 0 || px == s - 1 || py == s - 1;
                     // Outline the true obstacles the robot has not seen yet.
                     let unseen = occupancy.is_some_and(|m| !m.is_observed(index));
-                    let c = if edge && unseen && (border || s < 3) {
-                        TRUTH_RGB
-                    } else {
-                        color
-                    };
+                    let c = if edge && unseen && (border || s < 3) { TRUTH_RGB } else { color };
                     canvas.put((ix * s + px) as i64, (row0 + py) as i64, c);
                 }
             }
@@ -162,12 +154,8 @@ pub fn encode_png(width: usize, height: usize, rgb: &[u8]) -> Vec<u8> {
         let mut encoder = png::Encoder::new(&mut bytes, width as u32, height as u32);
         encoder.set_color(png::ColorType::Rgb);
         encoder.set_depth(png::BitDepth::Eight);
-        let mut writer = encoder
-            .write_header()
-            .expect("writing to a Vec cannot fail");
-        writer
-            .write_image_data(rgb)
-            .expect("raster size matches the header");
+        let mut writer = encoder.write_header().expect("writing to a Vec cannot fail");
+        writer.write_image_data(rgb).expect("raster size matches the header");
     }
     bytes
 }

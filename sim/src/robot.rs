@@ -40,15 +40,11 @@ impl CollisionGrid {
         let mut near_obstacle = vec![0u8; (w * h) as usize];
         for iy in 0..h {
             for ix in 0..w {
-                let hit = (iy - reach..=iy + reach)
-                    .any(|y| y < 0 || y >= h || along_x[(y * w + ix) as usize] != 0);
+                let hit = (iy - reach..=iy + reach).any(|y| y < 0 || y >= h || along_x[(y * w + ix) as usize] != 0);
                 near_obstacle[(iy * w + ix) as usize] = hit as u8;
             }
         }
-        Self {
-            radius_m,
-            near_obstacle,
-        }
+        Self { radius_m, near_obstacle }
     }
 
     /// The robot's radius, metres.
@@ -75,15 +71,12 @@ pub fn disk_overlaps_occupied(truth: &GroundTruth, center: &Point2<f64>, radius_
     let res = truth.resolution_m();
     let g = (center.coords - truth.origin_m()) / res;
     let r = radius_m / res;
-    if g.x - r < 0.0
-        || g.y - r < 0.0
-        || g.x + r > truth.width() as f64
-        || g.y + r > truth.height() as f64
-    {
+    if g.x - r < 0.0 || g.y - r < 0.0 || g.x + r > truth.width() as f64 || g.y + r > truth.height() as f64 {
         return true;
     }
-    let (x0, x1) = ((g.x - r).floor() as i64, (g.x + r).floor() as i64);
-    let (y0, y1) = ((g.y - r).floor() as i64, (g.y + r).floor() as i64);
+    // All four are >= 0 here, so truncation is floor.
+    let (x0, x1) = ((g.x - r) as i64, (g.x + r) as i64);
+    let (y0, y1) = ((g.y - r) as i64, (g.y + r) as i64);
     let r2 = r * r;
     for iy in y0..=y1 {
         for ix in x0..=x1 {
@@ -128,10 +121,7 @@ pub fn drive(
     let turn = UnitComplex::new(w_radps * dt);
     let half_turn = UnitComplex::new(0.5 * w_radps * dt);
     let advance = v_mps * dt;
-    let mut motion = Motion {
-        distance_m: 0.0,
-        blocked: false,
-    };
+    let mut motion = Motion { distance_m: 0.0, blocked: false };
     for _ in 0..substeps {
         let mid = pose.rotation * half_turn;
         let translation = pose.translation.vector + Vector2::new(mid.re, mid.im) * advance;

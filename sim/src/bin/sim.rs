@@ -17,10 +17,7 @@ use sim::robot::pose;
 use std::path::{Path, PathBuf};
 
 #[derive(Parser)]
-#[command(
-    name = "sim",
-    about = "The exploration simulator: drive, render and check maps"
-)]
+#[command(name = "sim", about = "The exploration simulator: drive, render and check maps")]
 struct Cli {
     #[command(subcommand)]
     command: Command,
@@ -94,10 +91,7 @@ fn parse_pose(text: &str) -> Result<[f64; 3], String> {
         .collect::<Result<_, _>>()?;
     match values.as_slice() {
         [x, y, theta] => Ok([*x, *y, *theta]),
-        _ => Err(format!(
-            "expected x,y,theta (3 numbers), got {} value(s)",
-            values.len()
-        )),
+        _ => Err(format!("expected x,y,theta (3 numbers), got {} value(s)", values.len())),
     }
 }
 
@@ -106,31 +100,14 @@ fn load_config(path: Option<&Path>) -> Result<(SimConfig, PathBuf)> {
         None => Ok((SimConfig::default(), PathBuf::from("."))),
         Some(path) => {
             // The shared run file also has the other processes' sections.
-            let others = [
-                "agent",
-                "noise",
-                "actor",
-                "replay",
-                "learner",
-                "metrics",
-                "recording",
-                "eval",
-            ];
+            let others = ["agent", "noise", "actor", "replay", "learner", "metrics", "recording", "eval"];
             let config = SimConfig::from_file(path, &others)?;
-            Ok((
-                config,
-                path.parent().unwrap_or(Path::new(".")).to_path_buf(),
-            ))
+            Ok((config, path.parent().unwrap_or(Path::new(".")).to_path_buf()))
         }
     }
 }
 
-fn scripted_action(
-    policy: Policy,
-    obs: &[f32],
-    rng: &mut rand_chacha::ChaCha8Rng,
-    config: &SimConfig,
-) -> [f32; 2] {
+fn scripted_action(policy: Policy, obs: &[f32], rng: &mut rand_chacha::ChaCha8Rng, config: &SimConfig) -> [f32; 2] {
     let r = &config.robot;
     match policy {
         Policy::Random => [
@@ -142,22 +119,12 @@ fn scripted_action(
             let half = obs.len() / 2;
             let right: f32 = obs[..half].iter().sum();
             let left: f32 = obs[half..].iter().sum();
-            let front = obs[half.saturating_sub(3)..(half + 3).min(obs.len())]
-                .iter()
-                .copied()
-                .fold(1.0, f32::min);
-            let turn = if left > right {
-                r.w_max_radps
-            } else {
-                -r.w_max_radps
-            } as f32;
+            let front = obs[half.saturating_sub(3)..(half + 3).min(obs.len())].iter().copied().fold(1.0, f32::min);
+            let turn = if left > right { r.w_max_radps } else { -r.w_max_radps } as f32;
             if front < 0.15 {
                 [0.0, turn]
             } else {
-                [
-                    r.v_max_mps as f32,
-                    0.5 * turn * (1.0 - front) + rng.random_range(-0.1..0.1),
-                ]
+                [r.v_max_mps as f32, 0.5 * turn * (1.0 - front) + rng.random_range(-0.1..0.1)]
             }
         }
     }
@@ -172,16 +139,7 @@ fn main() {
 
 fn run(cli: Cli) -> Result<()> {
     match cli.command {
-        Command::Drive {
-            config,
-            map,
-            policy,
-            seed,
-            start,
-            episodes,
-            out,
-            scale,
-        } => {
+        Command::Drive { config, map, policy, seed, start, episodes, out, scale } => {
             let (config, base_dir) = load_config(config.as_deref())?;
             let map_name = map.unwrap_or_else(|| config.world.map.clone());
             let source = sim::load_map_source(&config, &map_name, &base_dir)?;
@@ -216,43 +174,24 @@ fn run(cli: Cli) -> Result<()> {
                     stats.end.map_or("none", |e| e.as_str())
                 );
             }
-            let png = sim::render::render_png(
-                &env.world().truth,
-                Some(env.occupancy()),
-                env.path(),
-                scale,
-            );
+            let png = sim::render::render_png(&env.world().truth, Some(env.occupancy()), env.path(), scale);
             std::fs::write(&out, png).with_context(|| format!("writing {}", out.display()))?;
             println!("wrote {}", out.display());
         }
-        Command::Render {
-            map,
-            seed,
-            out,
-            scale,
-        } => {
+        Command::Render { map, seed, out, scale } => {
             let config = SimConfig::default();
             let truth = match sim::load_map_source(&config, &map, Path::new("."))? {
                 MapSource::Fixed(world) => (*world.truth).clone(),
-                MapSource::Procedural {
-                    config,
-                    resolution_m,
-                } => sim::maps::procedural(&config, resolution_m, seed)?,
+                MapSource::Procedural { config, resolution_m } => sim::maps::procedural(&config, resolution_m, seed)?,
             };
             std::fs::write(&out, sim::render::render_png(&truth, None, &[], scale))
                 .with_context(|| format!("writing {}", out.display()))?;
-            println!(
-                "wrote {} ({} x {} cells)",
-                out.display(),
-                truth.width(),
-                truth.height()
-            );
+            println!("wrote {} ({} x {} cells)", out.display(), truth.width(), truth.height());
         }
         Command::ExportMaps { dir } => {
             std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
             for name in sim::maps::BUILTIN_MAPS {
-                let truth = sim::maps::builtin(name, SimConfig::default().world.resolution_m)
-                    .expect("built-in")?;
+                let truth = sim::maps::builtin(name, SimConfig::default().world.resolution_m).expect("built-in")?;
                 let path = sim::ros_map::save_ros_map(&truth, &dir, name)?;
                 println!("wrote {}", path.display());
             }

@@ -45,16 +45,12 @@ fn a_step_allocates_nothing() {
         step_allocations += allocations() - before;
         steps += 1;
         if outcome.terminal || outcome.truncated {
-            env.reset(1000 + tick as u64, &sim::env::Start::Random)
-                .unwrap();
+            env.reset(1000 + tick as u64, &sim::env::Start::Random).unwrap();
         }
     }
     // The counter itself works: a Vec allocates.
     let before = allocations();
     let v: Vec<u8> = Vec::with_capacity(16);
     assert!(allocations() > before && v.capacity() == 16);
-    assert_eq!(
-        step_allocations, 0,
-        "{steps} steps allocated {step_allocations} times"
-    );
+    assert_eq!(step_allocations, 0, "{steps} steps allocated {step_allocations} times");
 }

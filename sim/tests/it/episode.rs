@@ -19,10 +19,7 @@ fn three_identical_poses_end_the_episode_with_the_penalty() {
     assert_eq!(second.info.end, Some(EndReason::Bumped));
     assert!(second.terminal && !second.truncated);
     assert_eq!(second.reward, config.reward.collision_penalty);
-    assert_eq!(
-        env.step([0.4, 0.0]),
-        Err(StepError::EpisodeOver(EndReason::Bumped))
-    );
+    assert_eq!(env.step([0.4, 0.0]), Err(StepError::EpisodeOver(EndReason::Bumped)));
 }
 
 #[test]
@@ -54,10 +51,7 @@ fn driving_into_a_wall_is_blocked_then_bumped() {
     assert_eq!(last.info.end, Some(EndReason::Bumped));
     assert!(outcomes.iter().any(|o| o.info.blocked));
     let x = env.pose().translation.vector.x;
-    assert!(
-        x <= 20.0 - config.robot.radius_m + 1e-9 && x > 20.0 - config.robot.radius_m - 0.03,
-        "x = {x}"
-    );
+    assert!(x <= 20.0 - config.robot.radius_m + 1e-9 && x > 20.0 - config.robot.radius_m - 0.03, "x = {x}");
     // Two steps go by after the last move before the third identical pose.
     assert!(outcomes.len() >= 4, "{} steps", outcomes.len());
 }
@@ -103,15 +97,8 @@ fn the_reward_is_equation_nine() {
                 sim::config::RangeTerm::Min => ranges.iter().copied().fold(f64::INFINITY, f64::min),
                 sim::config::RangeTerm::Mean => ranges.iter().sum::<f64>() / ranges.len() as f64,
             };
-            let want = r.k_linear * v
-                + r.q_angular * w * w
-                + r.d_range * s
-                + r.f_explored * outcome.info.explored;
-            assert!(
-                (outcome.reward - want).abs() < 1e-12,
-                "{} vs {want}",
-                outcome.reward
-            );
+            let want = r.k_linear * v + r.q_angular * w * w + r.d_range * s + r.f_explored * outcome.info.explored;
+            assert!((outcome.reward - want).abs() < 1e-12, "{} vs {want}", outcome.reward);
             let obs = env.observation();
             for (o, range) in obs.iter().zip(ranges) {
                 assert!((*o as f64 - range / config.laser.max_range_m).abs() < 1e-6);
@@ -126,24 +113,11 @@ fn bad_calls_are_errors() {
     let mut env = Env::with_map(&config, builtin("obstacles"));
     assert_eq!(env.step([0.1, 0.0]), Err(StepError::NotReset));
     env.reset(1, &Start::Random).unwrap();
-    assert!(matches!(
-        env.step([f32::NAN, 0.0]),
-        Err(StepError::NonFiniteAction(..))
-    ));
-    assert!(matches!(
-        env.step([0.1, f32::INFINITY]),
-        Err(StepError::NonFiniteAction(..))
-    ));
-    let in_box = env
-        .reset(1, &Start::Pose(pose(3.5, 10.0, 0.0)))
-        .unwrap_err();
-    assert!(
-        in_box.to_string().contains("overlaps an obstacle"),
-        "{in_box}"
-    );
-    let outside = env
-        .reset(1, &Start::Pose(pose(50.0, 10.0, 0.0)))
-        .unwrap_err();
+    assert!(matches!(env.step([f32::NAN, 0.0]), Err(StepError::NonFiniteAction(..))));
+    assert!(matches!(env.step([0.1, f32::INFINITY]), Err(StepError::NonFiniteAction(..))));
+    let in_box = env.reset(1, &Start::Pose(pose(3.5, 10.0, 0.0))).unwrap_err();
+    assert!(in_box.to_string().contains("overlaps an obstacle"), "{in_box}");
+    let outside = env.reset(1, &Start::Pose(pose(50.0, 10.0, 0.0))).unwrap_err();
     assert!(outside.to_string().contains("outside map"), "{outside}");
     // The paper's start poses are free.
     env.reset(1, &Start::Pose(pose(13.0, 5.0, 0.0))).unwrap();
@@ -159,17 +133,11 @@ fn trajectory(config: &SimConfig, seed: u64) -> (Vec<Vec<f32>>, Vec<f64>, Vec<[f
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
     let (mut rewards, mut poses) = (Vec::new(), Vec::new());
     loop {
-        let outcome = env
-            .step([rng.random_range(0.0..0.4), rng.random_range(-0.4..0.4)])
-            .unwrap();
+        let outcome = env.step([rng.random_range(0.0..0.4), rng.random_range(-0.4..0.4)]).unwrap();
         observations.push(env.observation().to_vec());
         rewards.push(outcome.reward);
         let p = env.pose();
-        poses.push([
-            p.translation.vector.x,
-            p.translation.vector.y,
-            p.rotation.angle(),
-        ]);
+        poses.push([p.translation.vector.x, p.translation.vector.y, p.rotation.angle()]);
         if outcome.terminal || outcome.truncated {
             break;
         }
@@ -192,11 +160,7 @@ fn the_same_seed_gives_the_same_trajectory() {
 #[test]
 fn a_batch_steps_like_single_envs_on_one_or_two_threads() {
     let config = SimConfig::default();
-    let make = || {
-        (0..4)
-            .map(|i| env_on(&config, small_room(i), 100 + i))
-            .collect::<Vec<_>>()
-    };
+    let make = || (0..4).map(|i| env_on(&config, small_room(i), 100 + i)).collect::<Vec<_>>();
     let mut singles = make();
     let mut batch = BatchEnv::new(make(), 2).unwrap();
     let mut serial = BatchEnv::new(make(), 1).unwrap();
@@ -204,9 +168,7 @@ fn a_batch_steps_like_single_envs_on_one_or_two_threads() {
     let mut serial_outcomes = vec![Ok(Default::default()); 4];
     let mut observations = vec![0.0f32; 4 * 50];
     for tick in 0..30 {
-        let actions: Vec<[f32; 2]> = (0..4)
-            .map(|i| [0.3, 0.1 * ((tick + i) % 5) as f32 - 0.2])
-            .collect();
+        let actions: Vec<[f32; 2]> = (0..4).map(|i| [0.3, 0.1 * ((tick + i) % 5) as f32 - 0.2]).collect();
         batch.step(&actions, &mut outcomes);
         serial.step(&actions, &mut serial_outcomes);
         for (i, env) in singles.iter_mut().enumerate() {
@@ -218,10 +180,7 @@ fn a_batch_steps_like_single_envs_on_one_or_two_threads() {
         for (i, env) in singles.iter().enumerate() {
             assert_eq!(&observations[i * 50..(i + 1) * 50], env.observation());
         }
-        if outcomes
-            .iter()
-            .any(|o| o.as_ref().map_or(true, |o| o.terminal || o.truncated))
-        {
+        if outcomes.iter().any(|o| o.as_ref().map_or(true, |o| o.terminal || o.truncated)) {
             break;
         }
     }

@@ -24,37 +24,25 @@ fn robot_never_ends_a_step_overlapping_an_occupied_cell() {
     let actions = prop::collection::vec((-0.2f32..0.8, -1.0f32..1.0), 1..80);
     let mut runner = TestRunner::new(proptest_config(48, 11));
     runner
-        .run(
-            &(any::<u8>(), any::<u64>(), actions),
-            |(map_choice, seed, actions)| {
-                let config = SimConfig::default();
-                let truth = map_for(map_choice, seed);
-                let radius_m = config.robot.radius_m;
-                let mut env = Env::with_map(&config, truth.clone());
-                env.reset(seed, &Start::Random).unwrap();
+        .run(&(any::<u8>(), any::<u64>(), actions), |(map_choice, seed, actions)| {
+            let config = SimConfig::default();
+            let truth = map_for(map_choice, seed);
+            let radius_m = config.robot.radius_m;
+            let mut env = Env::with_map(&config, truth.clone());
+            env.reset(seed, &Start::Random).unwrap();
+            let p = env.pose().translation.vector;
+            prop_assert!(!brute_overlaps(&truth, p.x, p.y, radius_m), "start overlaps at {p:?}");
+            for (v, w) in actions {
+                let outcome = env.step([v, w]).unwrap();
                 let p = env.pose().translation.vector;
-                prop_assert!(
-                    !brute_overlaps(&truth, p.x, p.y, radius_m),
-                    "start overlaps at {p:?}"
-                );
-                for (v, w) in actions {
-                    let outcome = env.step([v, w]).unwrap();
-                    let p = env.pose().translation.vector;
-                    prop_assert!(
-                        !brute_overlaps(&truth, p.x, p.y, radius_m),
-                        "overlap after a step at {p:?}"
-                    );
-                    prop_assert!(
-                        outcome.info.distance_m
-                            <= config.robot.v_max_mps * config.robot.step_s + 1e-9
-                    );
-                    if outcome.terminal || outcome.truncated {
-                        break;
-                    }
+                prop_assert!(!brute_overlaps(&truth, p.x, p.y, radius_m), "overlap after a step at {p:?}");
+                prop_assert!(outcome.info.distance_m <= config.robot.v_max_mps * config.robot.step_s + 1e-9);
+                if outcome.terminal || outcome.truncated {
+                    break;
                 }
-                Ok(())
-            },
-        )
+            }
+            Ok(())
+        })
         .unwrap();
 }
 
@@ -62,48 +50,38 @@ fn robot_never_ends_a_step_overlapping_an_occupied_cell() {
 fn a_beam_never_exceeds_max_range_nor_passes_through_an_occupied_cell() {
     let mut runner = TestRunner::new(proptest_config(256, 12));
     runner
-        .run(
-            &(any::<u8>(), any::<u64>(), -3.2f64..3.2, 0.5f64..9.0),
-            |(map_choice, seed, angle, max_range_m)| {
-                let config = SimConfig::default();
-                let truth = map_for(map_choice, seed);
-                let mut env = Env::with_map(&config, truth.clone());
-                env.reset(seed, &Start::Random).unwrap();
-                let origin = Point2::from(env.pose().translation.vector);
-                let direction = [angle.cos(), angle.sin()];
-                let mut passed = Vec::new();
-                let reading = cast(&truth, &origin, direction, max_range_m, |cell| {
-                    passed.push(cell)
-                });
-                let range = reading.range_m.unwrap_or(max_range_m);
+        .run(&(any::<u8>(), any::<u64>(), -3.2f64..3.2, 0.5f64..9.0), |(map_choice, seed, angle, max_range_m)| {
+            let config = SimConfig::default();
+            let truth = map_for(map_choice, seed);
+            let mut env = Env::with_map(&config, truth.clone());
+            env.reset(seed, &Start::Random).unwrap();
+            let origin = Point2::from(env.pose().translation.vector);
+            let direction = [angle.cos(), angle.sin()];
+            let mut passed = Vec::new();
+            let reading = cast(&truth, &origin, direction, max_range_m, |cell| passed.push(cell));
+            let range = reading.range_m.unwrap_or(max_range_m);
+            prop_assert!(range <= max_range_m + 1e-12, "range {range} > max {max_range_m}");
+            // Sample the beam finely up to (just short of) its range: never inside an occupied cell.
+            let samples = (range / 0.004).ceil() as usize;
+            for k in 0..samples {
+                let t = range * k as f64 / samples as f64;
+                let point = origin + nalgebra::Vector2::new(direction[0], direction[1]) * (t - 1e-9).max(0.0);
+                let (ix, iy) = truth.cell_of(&point).expect("inside the grid");
                 prop_assert!(
-                    range <= max_range_m + 1e-12,
-                    "range {range} > max {max_range_m}"
+                    !truth.is_occupied(truth.index(ix, iy)),
+                    "beam passes occupied cell ({ix}, {iy}) at t = {t}"
                 );
-                // Sample the beam finely up to (just short of) its range: never inside an occupied cell.
-                let samples = (range / 0.004).ceil() as usize;
-                for k in 0..samples {
-                    let t = range * k as f64 / samples as f64;
-                    let point = origin
-                        + nalgebra::Vector2::new(direction[0], direction[1]) * (t - 1e-9).max(0.0);
-                    let (ix, iy) = truth.cell_of(&point).expect("inside the grid");
-                    prop_assert!(
-                        !truth.is_occupied(truth.index(ix, iy)),
-                        "beam passes occupied cell ({ix}, {iy}) at t = {t}"
-                    );
-                }
-                // Every cell reported passed is free; the hit cell is occupied and holds the end point.
-                prop_assert!(passed.iter().all(|&c| !truth.is_occupied(c)));
-                if let Some(hit) = reading.hit_cell {
-                    prop_assert!(truth.is_occupied(hit));
-                    let end = origin
-                        + nalgebra::Vector2::new(direction[0], direction[1]) * (range + 1e-7);
-                    let (ix, iy) = truth.cell_of(&end).expect("inside");
-                    prop_assert_eq!(truth.index(ix, iy), hit);
-                }
-                Ok(())
-            },
-        )
+            }
+            // Every cell reported passed is free; the hit cell is occupied and holds the end point.
+            prop_assert!(passed.iter().all(|&c| !truth.is_occupied(c)));
+            if let Some(hit) = reading.hit_cell {
+                prop_assert!(truth.is_occupied(hit));
+                let end = origin + nalgebra::Vector2::new(direction[0], direction[1]) * (range + 1e-7);
+                let (ix, iy) = truth.cell_of(&end).expect("inside");
+                prop_assert_eq!(truth.index(ix, iy), hit);
+            }
+            Ok(())
+        })
         .unwrap();
 }
 
@@ -114,12 +92,7 @@ fn the_column_walk_visits_what_the_cell_by_cell_traversal_visits() {
     let mut runner = TestRunner::new(proptest_config(2000, 13));
     runner
         .run(
-            &(
-                low.x + 0.01..high.x - 0.01,
-                low.y + 0.01..high.y - 0.01,
-                -3.2f64..3.2,
-                0.0f64..30.0,
-            ),
+            &(low.x + 0.01..high.x - 0.01, low.y + 0.01..high.y - 0.01, -3.2f64..3.2, 0.0f64..30.0),
             |(x, y, angle, length)| {
                 let origin = Point2::new(x, y);
                 let direction = [angle.cos(), angle.sin()];
@@ -163,33 +136,23 @@ fn map_indices_stay_in_bounds_even_for_rays_leaving_the_grid() {
     let (low, high) = truth.bounds_m();
     let mut runner = TestRunner::new(proptest_config(1000, 14));
     runner
-        .run(
-            &(0.0f64..1.0, 0.0f64..1.0, -3.2f64..3.2, 0.0f64..20.0),
-            |(fx, fy, angle, length)| {
-                let origin = Point2::new(
-                    low.x + fx * (high.x - low.x) * 0.999,
-                    low.y + fy * (high.y - low.y) * 0.999,
-                );
-                prop_assert!(truth.cell_of(&origin).is_some());
-                let mut max_index = 0;
-                let end = traverse(&truth, &origin, [angle.cos(), angle.sin()], length, |c| {
-                    max_index = max_index.max(c);
-                    false
-                });
-                prop_assert!(max_index < truth.cell_count());
-                if let RayEnd::LeftGrid(t) = end {
-                    prop_assert!(t <= length + 1e-9);
-                }
-                Ok(())
-            },
-        )
+        .run(&(0.0f64..1.0, 0.0f64..1.0, -3.2f64..3.2, 0.0f64..20.0), |(fx, fy, angle, length)| {
+            let origin = Point2::new(low.x + fx * (high.x - low.x) * 0.999, low.y + fy * (high.y - low.y) * 0.999);
+            prop_assert!(truth.cell_of(&origin).is_some());
+            let mut max_index = 0;
+            let end = traverse(&truth, &origin, [angle.cos(), angle.sin()], length, |c| {
+                max_index = max_index.max(c);
+                false
+            });
+            prop_assert!(max_index < truth.cell_count());
+            if let RayEnd::LeftGrid(t) = end {
+                prop_assert!(t <= length + 1e-9);
+            }
+            Ok(())
+        })
         .unwrap();
     // Points outside the grid have no cell.
-    assert!(truth
-        .cell_of(&Point2::new(low.x - 0.01, low.y + 0.5))
-        .is_none());
+    assert!(truth.cell_of(&Point2::new(low.x - 0.01, low.y + 0.5)).is_none());
     assert!(truth.cell_of(&Point2::new(high.x, low.y + 0.5)).is_none());
-    assert!(truth
-        .cell_of(&Point2::new(low.x + 0.5, high.y + 1e-9))
-        .is_none());
+    assert!(truth.cell_of(&Point2::new(low.x + 0.5, high.y + 1e-9)).is_none());
 }

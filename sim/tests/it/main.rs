@@ -15,19 +15,12 @@ use sim::grid::GroundTruth;
 
 /// Seeded, non-persisting proptest settings: the same cases on every run.
 pub fn proptest_config(cases: u32, seed: u64) -> Config {
-    Config {
-        cases,
-        rng_seed: RngSeed::Fixed(seed),
-        failure_persistence: None,
-        ..Config::default()
-    }
+    Config { cases, rng_seed: RngSeed::Fixed(seed), failure_persistence: None, ..Config::default() }
 }
 
 /// A built-in map at the default resolution.
 pub fn builtin(name: &str) -> GroundTruth {
-    sim::maps::builtin(name, 0.1)
-        .expect("known name")
-        .expect("builds")
+    sim::maps::builtin(name, 0.1).expect("known name").expect("builds")
 }
 
 /// A small procedural room (fast to build), drawn from `seed`.
@@ -44,11 +37,7 @@ pub fn small_room(seed: u64) -> GroundTruth {
 /// The exact overlap test, by brute force over every cell (independent of `CollisionGrid`).
 pub fn brute_overlaps(truth: &GroundTruth, x: f64, y: f64, radius_m: f64) -> bool {
     let (low, high) = truth.bounds_m();
-    if x - radius_m < low.x
-        || y - radius_m < low.y
-        || x + radius_m > high.x
-        || y + radius_m > high.y
-    {
+    if x - radius_m < low.x || y - radius_m < low.y || x + radius_m > high.x || y + radius_m > high.y {
         return true;
     }
     let res = truth.resolution_m();

@@ -9,10 +9,7 @@ use sim::ros_map::{load_ros_map, parse_ros_map, save_ros_map, MapFileError};
 use std::path::{Path, PathBuf};
 
 fn repo_root() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR"))
-        .parent()
-        .unwrap()
-        .to_path_buf()
+    Path::new(env!("CARGO_MANIFEST_DIR")).parent().unwrap().to_path_buf()
 }
 
 fn same_cells(a: &GroundTruth, b: &GroundTruth) -> bool {
@@ -26,15 +23,9 @@ fn same_cells(a: &GroundTruth, b: &GroundTruth) -> bool {
 #[test]
 fn the_shipped_map_files_are_the_built_in_maps() {
     for name in sim::maps::BUILTIN_MAPS {
-        let file = repo_root()
-            .join("configs/maps")
-            .join(format!("{name}.yaml"));
+        let file = repo_root().join("configs/maps").join(format!("{name}.yaml"));
         let loaded = load_ros_map(&file).unwrap_or_else(|e| panic!("{e}"));
-        assert!(
-            same_cells(&loaded, &builtin(name)),
-            "{} differs from built-in `{name}`",
-            file.display()
-        );
+        assert!(same_cells(&loaded, &builtin(name)), "{} differs from built-in `{name}`", file.display());
     }
     let simple = builtin("simple");
     // The room's interior is 20 x 15 m: 200 x 150 free cells inside 0.2 m walls.
@@ -77,7 +68,8 @@ fn load_pair(name: &str, yaml: &str, pgm: Option<&[u8]>) -> MapFileError {
     error
 }
 
-const GOOD_YAML: &str = "image: map.pgm\nresolution: 0.1\norigin: [0.0, 0.0, 0.0]\nnegate: 0\noccupied_thresh: 0.65\nfree_thresh: 0.196\n";
+const GOOD_YAML: &str =
+    "image: map.pgm\nresolution: 0.1\norigin: [0.0, 0.0, 0.0]\nnegate: 0\noccupied_thresh: 0.65\nfree_thresh: 0.196\n";
 
 fn pgm(width: usize, height: usize, pixel: u8, extra: isize) -> Vec<u8> {
     let mut bytes = format!("P5\n{width} {height}\n255\n").into_bytes();
@@ -90,11 +82,7 @@ fn pgm(width: usize, height: usize, pixel: u8, extra: isize) -> Vec<u8> {
 fn each_bad_map_file_is_rejected_with_its_own_message() {
     let free = pgm(4, 3, 254, 0);
     let cases: Vec<(&str, MapFileError, &str)> = vec![
-        (
-            "bad-yaml",
-            load_pair("bad-yaml", "image: [unclosed\n", Some(&free)),
-            "bad map YAML",
-        ),
+        ("bad-yaml", load_pair("bad-yaml", "image: [unclosed\n", Some(&free)), "bad map YAML"),
         (
             "missing-field",
             load_pair(
@@ -106,91 +94,42 @@ fn each_bad_map_file_is_rejected_with_its_own_message() {
         ),
         (
             "bad-resolution",
-            load_pair(
-                "bad-resolution",
-                &GOOD_YAML.replace("resolution: 0.1", "resolution: -1"),
-                Some(&free),
-            ),
+            load_pair("bad-resolution", &GOOD_YAML.replace("resolution: 0.1", "resolution: -1"), Some(&free)),
             "field `resolution`",
         ),
         (
             "bad-thresholds",
-            load_pair(
-                "bad-thresholds",
-                &GOOD_YAML.replace("free_thresh: 0.196", "free_thresh: 0.9"),
-                Some(&free),
-            ),
+            load_pair("bad-thresholds", &GOOD_YAML.replace("free_thresh: 0.196", "free_thresh: 0.9"), Some(&free)),
             "field `free_thresh`",
         ),
-        (
-            "missing-image",
-            load_pair("missing-image", GOOD_YAML, None),
-            "image `",
-        ),
-        (
-            "bad-magic",
-            load_pair("bad-magic", GOOD_YAML, Some(b"P6\n4 3\n255\n............")),
-            "bad PGM header: magic",
-        ),
-        (
-            "bad-size-token",
-            load_pair("bad-size-token", GOOD_YAML, Some(b"P5\nfour 3\n255\n")),
-            "bad PGM header: width",
-        ),
-        (
-            "short-data",
-            load_pair("short-data", GOOD_YAML, Some(&pgm(4, 3, 254, -5))),
-            "wrong size",
-        ),
-        (
-            "long-data",
-            load_pair("long-data", GOOD_YAML, Some(&pgm(4, 3, 254, 7))),
-            "wrong size",
-        ),
-        (
-            "no-free-cell",
-            load_pair("no-free-cell", GOOD_YAML, Some(&pgm(4, 3, 0, 0))),
-            "has no free cell",
-        ),
-        (
-            "raw-mode",
-            load_pair("raw-mode", &format!("{GOOD_YAML}mode: raw\n"), Some(&free)),
-            "field `mode`",
-        ),
+        ("missing-image", load_pair("missing-image", GOOD_YAML, None), "image `"),
+        ("bad-magic", load_pair("bad-magic", GOOD_YAML, Some(b"P6\n4 3\n255\n............")), "bad PGM header: magic"),
+        ("bad-size-token", load_pair("bad-size-token", GOOD_YAML, Some(b"P5\nfour 3\n255\n")), "bad PGM header: width"),
+        ("short-data", load_pair("short-data", GOOD_YAML, Some(&pgm(4, 3, 254, -5))), "wrong size"),
+        ("long-data", load_pair("long-data", GOOD_YAML, Some(&pgm(4, 3, 254, 7))), "wrong size"),
+        ("no-free-cell", load_pair("no-free-cell", GOOD_YAML, Some(&pgm(4, 3, 0, 0))), "has no free cell"),
+        ("raw-mode", load_pair("raw-mode", &format!("{GOOD_YAML}mode: raw\n"), Some(&free)), "field `mode`"),
     ];
     let mut kinds = std::collections::HashSet::new();
     for (name, error, needle) in &cases {
         let message = error.to_string();
-        assert!(
-            message.contains(needle),
-            "{name}: `{message}` lacks `{needle}`"
-        );
-        assert!(
-            message.contains("map.yaml") || message.contains("map.pgm"),
-            "{name}: `{message}` names no file"
-        );
+        assert!(message.contains(needle), "{name}: `{message}` lacks `{needle}`");
+        assert!(message.contains("map.yaml") || message.contains("map.pgm"), "{name}: `{message}` names no file");
         kinds.insert(message.split(": ").nth(1).unwrap_or_default().to_string());
     }
     // Distinct faults give distinct messages.
-    let messages: std::collections::HashSet<String> =
-        cases.iter().map(|c| c.1.to_string()).collect();
+    let messages: std::collections::HashSet<String> = cases.iter().map(|c| c.1.to_string()).collect();
     assert_eq!(messages.len(), cases.len());
     // A file that does not exist at all.
     let error = load_ros_map(Path::new("/nonexistent/map.yaml")).unwrap_err();
-    assert!(
-        error.to_string().contains("cannot read map file"),
-        "{error}"
-    );
+    assert!(error.to_string().contains("cannot read map file"), "{error}");
 }
 
 #[test]
 fn procedural_rooms_are_seeded_and_every_free_region_is_one() {
     let config = SimConfig::default();
     let p = &config.world.procedural;
-    assert!(same_cells(
-        &sim::maps::procedural(p, 0.1, 5).unwrap(),
-        &sim::maps::procedural(p, 0.1, 5).unwrap()
-    ));
+    assert!(same_cells(&sim::maps::procedural(p, 0.1, 5).unwrap(), &sim::maps::procedural(p, 0.1, 5).unwrap()));
     let mut distinct = std::collections::HashSet::new();
     for seed in 0..24 {
         let truth = sim::maps::procedural(p, 0.1, seed).unwrap();
@@ -198,12 +137,7 @@ fn procedural_rooms_are_seeded_and_every_free_region_is_one() {
         // The robot's configuration space (cells whose centre admits the disk) is connected.
         let collision = CollisionGrid::new(&truth, config.robot.radius_m);
         let admits: Vec<bool> = (0..truth.cell_count())
-            .map(|i| {
-                !collision.overlaps(
-                    &truth,
-                    &truth.cell_center(i % truth.width(), i / truth.width()),
-                )
-            })
+            .map(|i| !collision.overlaps(&truth, &truth.cell_center(i % truth.width(), i / truth.width())))
             .collect();
         let total = admits.iter().filter(|&&a| a).count();
         let start = admits.iter().position(|&a| a).unwrap();
@@ -233,16 +167,10 @@ fn procedural_rooms_are_seeded_and_every_free_region_is_one() {
                 push(i + truth.width());
             }
         }
-        assert_eq!(
-            reached, total,
-            "seed {seed}: robot space split ({reached} of {total} cells reachable)"
-        );
+        assert_eq!(reached, total, "seed {seed}: robot space split ({reached} of {total} cells reachable)");
         // Obstacles are there: more occupied cells than the walls alone.
         let walls_only = 2 * (truth.width() + truth.height()) * 2;
-        assert!(
-            truth.cell_count() - truth.free_cell_count() > walls_only,
-            "seed {seed}: no obstacle"
-        );
+        assert!(truth.cell_count() - truth.free_cell_count() > walls_only, "seed {seed}: no obstacle");
     }
     assert_eq!(distinct.len(), 24, "every seed draws another room");
 }
@@ -250,10 +178,5 @@ fn procedural_rooms_are_seeded_and_every_free_region_is_one() {
 #[test]
 fn an_unknown_map_name_is_rejected() {
     let error = sim::load_map_source(&SimConfig::default(), "nowhere", Path::new(".")).unwrap_err();
-    assert!(
-        error
-            .to_string()
-            .contains("expected simple, obstacles, procedural"),
-        "{error}"
-    );
+    assert!(error.to_string().contains("expected simple, obstacles, procedural"), "{error}");
 }

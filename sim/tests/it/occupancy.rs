@@ -26,10 +26,7 @@ fn expected(p: f64, n: i32, config: &OccupancyConfig) -> f64 {
 
 fn check(map: &OccupancyMap, truth: &GroundTruth, cell: (usize, usize), want: f64) {
     let got = map.probability(truth.index(cell.0, cell.1));
-    assert!(
-        (got - want).abs() < 2e-3,
-        "cell {cell:?}: probability {got}, expected {want}"
-    );
+    assert!((got - want).abs() < 2e-3, "cell {cell:?}: probability {got}, expected {want}");
 }
 
 #[test]
@@ -52,11 +49,7 @@ fn a_hit_marks_the_end_cell_and_misses_the_cells_before_it() {
     assert_eq!(update.cells_updated, 7);
     assert_eq!(update.cells_first_seen, 7);
     // E = 6 x (0.5 - 0.4) + (0.5 - 0.7).
-    assert!(
-        (update.explored - (6.0 * 0.1 - 0.2)).abs() < 6e-3,
-        "E = {}",
-        update.explored
-    );
+    assert!((update.explored - (6.0 * 0.1 - 0.2)).abs() < 6e-3, "E = {}", update.explored);
 }
 
 #[test]
@@ -93,14 +86,27 @@ fn repeated_scans_clamp_at_the_configured_bounds() {
 }
 
 #[test]
+fn two_identical_beams_update_each_cell_once() {
+    let truth = corridor();
+    let config = OccupancyConfig::default();
+    let mut map = OccupancyMap::new(&truth, &config);
+    map.insert_beam(&truth, &Point2::new(0.5, 1.5), [1.0, 0.0], 8.0);
+    map.insert_beam(&truth, &Point2::new(0.5, 1.5), [1.0, 0.0], 8.0);
+    let update = map.apply_scan();
+    assert_eq!(update.cells_updated, 7);
+    check(&map, &truth, (2, 1), 0.4);
+    check(&map, &truth, (6, 1), 0.7);
+}
+
+#[test]
 fn within_one_scan_a_cell_is_updated_once_and_a_hit_wins_over_a_miss() {
     let truth = corridor();
     let config = OccupancyConfig::default();
     let mut map = OccupancyMap::new(&truth, &config);
-    // Two identical beams: each cell still gets one miss.
-    map.insert_beam(&truth, &Point2::new(0.5, 1.5), [1.0, 0.0], 8.0);
-    map.insert_beam(&truth, &Point2::new(0.5, 1.5), [1.0, 0.0], 8.0);
-    // A ray marking cell (4, 1) as its end (hit) in the same scan where beams passed it.
+    // Two identical rays ending in cell (6, 1): each cell still gets one update.
+    map.insert_ray(&truth, &Point2::new(0.5, 1.5), [1.0, 0.0], 5.7, true);
+    map.insert_ray(&truth, &Point2::new(0.5, 1.5), [1.0, 0.0], 5.7, true);
+    // A ray ending (hit) in cell (4, 1), which the rays above passed (miss) in the same scan.
     map.insert_ray(&truth, &Point2::new(0.5, 1.5), [1.0, 0.0], 4.2, true);
     let update = map.apply_scan();
     check(&map, &truth, (2, 1), 0.4);
@@ -114,39 +120,28 @@ fn the_explored_segment_equals_the_brute_force_fall_of_map_mass() {
     let mut runner = TestRunner::new(proptest_config(12, 21));
     let actions = prop::collection::vec((0.0f32..0.4, -0.4f32..0.4), 40..120);
     runner
-        .run(
-            &(any::<u64>(), any::<bool>(), actions),
-            |(seed, noisy, actions)| {
-                let mut config = SimConfig::default();
-                if noisy {
-                    config.laser.range_noise_std_m = 0.03;
+        .run(&(any::<u64>(), any::<bool>(), actions), |(seed, noisy, actions)| {
+            let mut config = SimConfig::default();
+            if noisy {
+                config.laser.range_noise_std_m = 0.03;
+            }
+            let truth = if seed % 2 == 0 { builtin("obstacles") } else { small_room(seed) };
+            let mut env = env_on(&config, truth, seed);
+            let mut mass = env.occupancy().mass_brute_force();
+            prop_assert!((env.occupancy().mass() - mass).abs() < 1e-6);
+            for (v, w) in actions {
+                let outcome = env.step([v, w]).unwrap();
+                let after = env.occupancy().mass_brute_force();
+                let e = outcome.info.explored;
+                prop_assert!((e - (mass - after)).abs() < 1e-6, "E = {e}, brute force {}", mass - after);
+                prop_assert!((env.occupancy().mass() - after).abs() < 1e-6);
+                mass = after;
+                if outcome.terminal || outcome.truncated {
+                    break;
                 }
-                let truth = if seed % 2 == 0 {
-                    builtin("obstacles")
-                } else {
-                    small_room(seed)
-                };
-                let mut env = env_on(&config, truth, seed);
-                let mut mass = env.occupancy().mass_brute_force();
-                prop_assert!((env.occupancy().mass() - mass).abs() < 1e-6);
-                for (v, w) in actions {
-                    let outcome = env.step([v, w]).unwrap();
-                    let after = env.occupancy().mass_brute_force();
-                    let e = outcome.info.explored;
-                    prop_assert!(
-                        (e - (mass - after)).abs() < 1e-6,
-                        "E = {e}, brute force {}",
-                        mass - after
-                    );
-                    prop_assert!((env.occupancy().mass() - after).abs() < 1e-6);
-                    mass = after;
-                    if outcome.terminal || outcome.truncated {
-                        break;
-                    }
-                }
-                Ok(())
-            },
-        )
+            }
+            Ok(())
+        })
         .unwrap();
 }
 
@@ -162,11 +157,7 @@ fn coverage_never_decreases_within_an_episode() {
             prop_assert!(coverage > 0.0);
             for (v, w) in actions {
                 let outcome = env.step([v, w]).unwrap();
-                prop_assert!(
-                    outcome.info.coverage >= coverage,
-                    "{} < {coverage}",
-                    outcome.info.coverage
-                );
+                prop_assert!(outcome.info.coverage >= coverage, "{} < {coverage}", outcome.info.coverage);
                 prop_assert!(outcome.info.coverage <= 1.0);
                 coverage = outcome.info.coverage;
                 if outcome.terminal || outcome.truncated {

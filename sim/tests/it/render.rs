@@ -30,10 +30,7 @@ fn the_picture_shows_the_map_the_path_and_the_markers() {
     }
     let png = render_png(&truth, Some(env.occupancy()), env.path(), 2);
     let (w, h, rgb) = decode(&png);
-    assert_eq!(
-        (w as usize, h as usize),
-        (truth.width() * 2, truth.height() * 2)
-    );
+    assert_eq!((w as usize, h as usize), (truth.width() * 2, truth.height() * 2));
     for color in [PATH_RGB, START_RGB, END_RGB, UNKNOWN_RGB, [255, 255, 255]] {
         assert!(has_color(&rgb, color), "colour {color:?} missing");
     }
