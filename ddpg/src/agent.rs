@@ -1,0 +1,480 @@
+//! The DDPG agent: online and target networks, their Adam optimisers, exploration noise and the
+//! update step on a minibatch.
+//!
+//! One update (paper Eq. 1-5), in order:
+//! 1. Bellman target from the target networks, `y = r + gamma * (1 - terminal) * Q'(s', mu'(s'))`
+//!    (Eq. 4); a transition cut by the step limit (truncated) is bootstrapped, a terminal one is not.
+//! 2. Critic loss `L = mean (y - Q(s, a))^2` (Eq. 3), backward, Adam step.
+//! 3. Actor loss `-mean Q(s, mu(s))` through a frozen copy of the updated critic (Eq. 5), backward,
+//!    Adam step.
+//! 4. Soft target update `theta' <- tau theta + (1 - tau) theta'` for both networks (Eq. 1-2).
+//!
+//! Adam carries the L2 regularisation (weight decay added to the gradient) and the per-parameter
+//! gradient threshold, both from [`AgentConfig`]. The per-parameter gradient is clipped first,
+//! then the L2 term is added, then Adam's moments are updated.
+//!
+//! The update runs with subnormal floats flushed to zero on its thread (see `denormals`).
+
+use std::any::Any;
+
+use burn::module::{Module, ModuleMapper, ModuleVisitor, Param, ParamId};
+use burn::optim::{GradientsParams, ModuleOptimizer};
+use burn::tensor::{Device, Tensor, TensorData};
+
+use crate::adam::FusedAdam;
+use crate::config::{AgentConfig, ConfigError, NoiseConfig};
+use crate::denormals::FlushDenormals;
+use crate::networks::{Actor, Critic};
+use crate::noise::ExplorationNoise;
+use crate::policy::Policy;
+
+/// A minibatch of transitions, stored flat (row-major, one row per transition).
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct Minibatch {
+    /// Observations s, `[len, obs_dim]`.
+    pub obs: Vec<f32>,
+    /// Actions a taken in s, `[len, action_dim]`, in action units (m/s, rad/s).
+    pub action: Vec<f32>,
+    /// Rewards r, `[len]`.
+    pub reward: Vec<f32>,
+    /// Next observations s', `[len, obs_dim]`.
+    pub next_obs: Vec<f32>,
+    /// Whether s' ended the episode for good (collision, map explored): no bootstrap. A step-limit
+    /// end (truncation) is `false`: it is bootstrapped.
+    pub terminal: Vec<bool>,
+}
+
+impl Minibatch {
+    /// An empty minibatch with room for `capacity` transitions.
+    pub fn with_capacity(capacity: usize, obs_dim: usize, action_dim: usize) -> Self {
+        Self {
+            obs: Vec::with_capacity(capacity * obs_dim),
+            action: Vec::with_capacity(capacity * action_dim),
+            reward: Vec::with_capacity(capacity),
+            next_obs: Vec::with_capacity(capacity * obs_dim),
+            terminal: Vec::with_capacity(capacity),
+        }
+    }
+
+    /// Transitions held.
+    pub fn len(&self) -> usize {
+        self.reward.len()
+    }
+
+    /// Whether the minibatch holds no transitions.
+    pub fn is_empty(&self) -> bool {
+        self.reward.is_empty()
+    }
+
+    /// Drop all transitions, keeping the allocation.
+    pub fn clear(&mut self) {
+        self.obs.clear();
+        self.action.clear();
+        self.reward.clear();
+        self.next_obs.clear();
+        self.terminal.clear();
+    }
+
+    /// Append one transition.
+    pub fn push(&mut self, obs: &[f32], action: &[f32], reward: f32, next_obs: &[f32], terminal: bool) {
+        self.obs.extend_from_slice(obs);
+        self.action.extend_from_slice(action);
+        self.reward.push(reward);
+        self.next_obs.extend_from_slice(next_obs);
+        self.terminal.push(terminal);
+    }
+
+    fn assert_shapes(&self, obs_dim: usize, action_dim: usize) {
+        let len = self.len();
+        assert!(len > 0, "an update needs at least one transition");
+        assert_eq!(self.obs.len(), len * obs_dim, "obs must be [len, obs_dim]");
+        assert_eq!(self.action.len(), len * action_dim, "action must be [len, action_dim]");
+        assert_eq!(self.next_obs.len(), len * obs_dim, "next_obs must be [len, obs_dim]");
+        assert_eq!(self.terminal.len(), len, "terminal must be [len]");
+    }
+}
+
+/// What one critic step measured.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct CriticStepReport {
+    /// Eq. 3 loss, mean squared Bellman error before the step.
+    pub loss: f32,
+    /// Mean Q(s, a) over the minibatch before the step.
+    pub mean_q: f32,
+    /// L2 norm over all critic gradients before clipping and L2 regularisation.
+    pub gradient_norm: f32,
+}
+
+/// What one actor step measured.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ActorStepReport {
+    /// Eq. 5 loss, `-mean Q(s, mu(s))` before the step.
+    pub loss: f32,
+    /// L2 norm over all actor gradients before clipping and L2 regularisation.
+    pub gradient_norm: f32,
+}
+
+/// What one full update measured.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct UpdateReport {
+    /// Eq. 3 critic loss before the step.
+    pub critic_loss: f32,
+    /// Eq. 5 actor loss before the step (= -mean Q(s, mu(s))).
+    pub actor_loss: f32,
+    /// Mean Q(s, a) of the minibatch's own actions before the critic step.
+    pub mean_q: f32,
+    /// Global L2 norm of the critic gradient before clipping.
+    pub critic_gradient_norm: f32,
+    /// Global L2 norm of the actor gradient before clipping.
+    pub actor_gradient_norm: f32,
+    /// Updates done so far, this one included.
+    pub update_count: u64,
+}
+
+/// The DDPG learner state.
+pub struct Agent {
+    pub(crate) config: AgentConfig,
+    pub(crate) noise_config: NoiseConfig,
+    /// Plain device for the target networks and inference.
+    pub(crate) plain_device: Device,
+    pub(crate) actor: Actor,
+    pub(crate) critic: Critic,
+    pub(crate) target_actor: Actor,
+    pub(crate) target_critic: Critic,
+    pub(crate) actor_optimizer: ModuleOptimizer,
+    pub(crate) critic_optimizer: ModuleOptimizer,
+    pub(crate) noise: ExplorationNoise,
+    pub(crate) update_count: u64,
+    pub(crate) action_bounds: Vec<(f32, f32)>,
+}
+
+impl std::fmt::Debug for Agent {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Agent")
+            .field("config", &self.config)
+            .field("noise_config", &self.noise_config)
+            .field("update_count", &self.update_count)
+            .finish_non_exhaustive()
+    }
+}
+
+/// Adam with L2 regularisation from `config`, fused per parameter (see [`crate::adam`]). The
+/// gradient threshold is applied before the step by [`clip_gradients_per_parameter`], which
+/// shares its norms with the report.
+fn adam(config: &AgentConfig) -> ModuleOptimizer {
+    FusedAdam::new(config.adam_epsilon, config.l2_regularization).into_module_optimizer()
+}
+
+impl Agent {
+    /// A fresh agent: networks initialised from `config.seed`, targets equal to them, Adam states
+    /// empty, noise seeded from `noise_config.seed` on stream 0. Both configs are validated.
+    pub fn new(config: &AgentConfig, noise_config: &NoiseConfig) -> Result<Self, ConfigError> {
+        config.validate()?;
+        noise_config.validate()?;
+        let plain_device = Device::flex();
+        let train_device = plain_device.clone().autodiff();
+        let actor = Actor::new(config, &train_device);
+        let critic = Critic::new(config, &train_device);
+        Ok(Self {
+            config: config.clone(),
+            noise_config: noise_config.clone(),
+            target_actor: actor.valid(),
+            target_critic: critic.valid(),
+            actor,
+            critic,
+            actor_optimizer: adam(config),
+            critic_optimizer: adam(config),
+            noise: ExplorationNoise::new(noise_config, config.action_dim, 0),
+            update_count: 0,
+            action_bounds: config.action_bounds(),
+            plain_device,
+        })
+    }
+
+    /// The agent's config.
+    pub fn config(&self) -> &AgentConfig {
+        &self.config
+    }
+
+    /// The noise config.
+    pub fn noise_config(&self) -> &NoiseConfig {
+        &self.noise_config
+    }
+
+    /// Updates done so far.
+    pub fn update_count(&self) -> u64 {
+        self.update_count
+    }
+
+    /// The exploration noise process.
+    pub fn noise(&self) -> &ExplorationNoise {
+        &self.noise
+    }
+
+    /// The exploration noise process, mutable (reset it at episode start).
+    pub fn noise_mut(&mut self) -> &mut ExplorationNoise {
+        &mut self.noise
+    }
+
+    /// The online actor (autodiff device).
+    pub fn actor(&self) -> &Actor {
+        &self.actor
+    }
+
+    /// The online critic (autodiff device).
+    pub fn critic(&self) -> &Critic {
+        &self.critic
+    }
+
+    /// The target actor (plain device).
+    pub fn target_actor(&self) -> &Actor {
+        &self.target_actor
+    }
+
+    /// The target critic (plain device).
+    pub fn target_critic(&self) -> &Critic {
+        &self.target_critic
+    }
+
+    /// A fast plain policy holding a copy of the online actor's current weights.
+    pub fn policy(&self) -> Policy {
+        Policy::from_actor(&self.config, &self.actor.valid(), self.update_count)
+    }
+
+    fn plain_tensor(&self, values: &[f32], rows: usize, columns: usize) -> Tensor<2> {
+        Tensor::from_data(TensorData::new(values.to_vec(), [rows, columns]), &self.plain_device)
+    }
+
+    /// Deterministic actions mu(s) of the online actor for `batch_size` observations, through
+    /// burn (the reference path; [`Policy`] is the fast one).
+    pub fn act(&self, obs: &[f32], batch_size: usize, actions_out: &mut [f32]) {
+        let [obs_dim, action_dim] = [self.config.obs_dim, self.config.action_dim];
+        assert_eq!(obs.len(), batch_size * obs_dim, "obs must be [batch_size, obs_dim]");
+        assert_eq!(actions_out.len(), batch_size * action_dim, "actions_out must be [batch_size, action_dim]");
+        let actions = self.actor.valid().forward(self.plain_tensor(obs, batch_size, obs_dim));
+        actions_out.copy_from_slice(&read_f32(actions));
+    }
+
+    /// mu(s) plus exploration noise, clipped to the bounds, for one observation.
+    pub fn act_with_noise(&mut self, obs: &[f32], action_out: &mut [f32]) {
+        self.act(obs, 1, action_out);
+        self.noise.perturb(action_out, &self.action_bounds);
+    }
+
+    /// Q(s, a) of the online critic for `batch_size` pairs, through burn.
+    pub fn q_values(&self, obs: &[f32], action: &[f32], batch_size: usize) -> Vec<f32> {
+        let [obs_dim, action_dim] = [self.config.obs_dim, self.config.action_dim];
+        let q = self
+            .critic
+            .valid()
+            .forward(self.plain_tensor(obs, batch_size, obs_dim), self.plain_tensor(action, batch_size, action_dim));
+        read_f32(q)
+    }
+
+    /// Q(s, mu(s)) of the online critic and actor, through burn.
+    pub fn q_values_of_policy(&self, obs: &[f32], batch_size: usize) -> Vec<f32> {
+        let obs = self.plain_tensor(obs, batch_size, self.config.obs_dim);
+        let actor = self.actor.valid();
+        let q = self.critic.valid().forward(obs.clone(), actor.forward(obs));
+        read_f32(q)
+    }
+
+    /// Eq. 4 Bellman targets `y` for a minibatch, `[len]`, from the target networks.
+    pub fn bellman_targets(&self, batch: &Minibatch) -> Vec<f32> {
+        let _flush = FlushDenormals::new();
+        read_f32(self.bellman_target_tensor(&self.batch_tensors(batch)))
+    }
+
+    /// The minibatch as plain tensors, made once per update. Plain inputs act as constants for
+    /// the autodiff networks, so the same tensors serve targets, critic and actor.
+    fn batch_tensors(&self, batch: &Minibatch) -> BatchTensors {
+        batch.assert_shapes(self.config.obs_dim, self.config.action_dim);
+        let len = batch.len();
+        // gamma * (1 - terminal), per transition: 0 for a terminal s', gamma for a truncated one.
+        let gamma = self.config.gamma;
+        let discount: Vec<f32> = batch.terminal.iter().map(|&end| if end { 0.0 } else { gamma }).collect();
+        BatchTensors {
+            obs: self.plain_tensor(&batch.obs, len, self.config.obs_dim),
+            action: self.plain_tensor(&batch.action, len, self.config.action_dim),
+            reward: self.plain_tensor(&batch.reward, len, 1),
+            next_obs: self.plain_tensor(&batch.next_obs, len, self.config.obs_dim),
+            discount: self.plain_tensor(&discount, len, 1),
+        }
+    }
+
+    /// Eq. 4: `y = r + gamma * (1 - terminal) * Q'(s', mu'(s'))`, `[len, 1]` on the plain device.
+    fn bellman_target_tensor(&self, batch: &BatchTensors) -> Tensor<2> {
+        let next_action = self.target_actor.forward(batch.next_obs.clone()); // mu'(s')
+        let next_q = self.target_critic.forward(batch.next_obs.clone(), next_action); // Q'(s', mu'(s'))
+        batch.reward.clone() + next_q * batch.discount.clone() // Eq. 4: y = r + gamma (1 - terminal) Q'
+    }
+
+    /// One full DDPG update on `batch` (Eq. 1-5): critic step, actor step, soft target update.
+    pub fn update(&mut self, batch: &Minibatch) -> UpdateReport {
+        let _flush = FlushDenormals::new(); // subnormals are 3x slower: see `denormals`
+        let batch = self.batch_tensors(batch);
+        let critic = self.critic_step_on(&batch); // Eq. 3-4
+        let actor = self.actor_step_on(&batch); // Eq. 5
+        self.soft_update_targets(); // Eq. 1-2
+        self.update_count += 1;
+        UpdateReport {
+            critic_loss: critic.loss,
+            actor_loss: actor.loss,
+            mean_q: critic.mean_q,
+            critic_gradient_norm: critic.gradient_norm,
+            actor_gradient_norm: actor.gradient_norm,
+            update_count: self.update_count,
+        }
+    }
+
+    /// Critic step alone (no actor step, no soft update, no count): minimise the Eq. 3 loss
+    /// against the Eq. 4 targets.
+    pub fn critic_step(&mut self, batch: &Minibatch) -> CriticStepReport {
+        let _flush = FlushDenormals::new();
+        let batch = self.batch_tensors(batch);
+        self.critic_step_on(&batch)
+    }
+
+    fn critic_step_on(&mut self, batch: &BatchTensors) -> CriticStepReport {
+        let target_q = self.bellman_target_tensor(batch); // Eq. 4, no gradient
+        let q = self.critic.forward(batch.obs.clone(), batch.action.clone()); // Q(s, a)
+        let mean_q = q.clone().inner().mean();
+        let loss = (q - target_q).square().mean(); // Eq. 3: L = 1/N sum (y - Q(s, a))^2
+        let mut gradients = GradientsParams::from_grads(loss.backward(), &self.critic);
+        let threshold = self.config.gradient_threshold;
+        let ([loss, mean_q], gradient_norm) =
+            clip_gradients_per_parameter(&self.critic, &mut gradients, threshold, [loss.inner(), mean_q]);
+        self.critic = self.critic_optimizer.step(self.config.critic_learning_rate, self.critic.clone(), gradients); // Adam + L2
+        CriticStepReport { loss, mean_q, gradient_norm }
+    }
+
+    /// Actor step alone (no critic step, no soft update, no count): follow the deterministic
+    /// policy gradient through a frozen critic (Eq. 5).
+    pub fn actor_step(&mut self, batch: &Minibatch) -> ActorStepReport {
+        let _flush = FlushDenormals::new();
+        let batch = self.batch_tensors(batch);
+        self.actor_step_on(&batch)
+    }
+
+    fn actor_step_on(&mut self, batch: &BatchTensors) -> ActorStepReport {
+        let frozen_critic = self.critic.valid(); // plain copy: a constant for autodiff
+        let policy_action = self.actor.forward(batch.obs.clone()); // mu(s)
+        let policy_q = frozen_critic.forward(batch.obs.clone(), policy_action); // Q(s, mu(s))
+        let loss = policy_q.mean().neg(); // Eq. 5: ascend 1/N sum Q(s, mu(s))
+        let mut all_gradients = loss.backward();
+        let mut gradients = GradientsParams::from_module(&mut all_gradients, &self.actor);
+        let threshold = self.config.gradient_threshold;
+        let ([loss], gradient_norm) =
+            clip_gradients_per_parameter(&self.actor, &mut gradients, threshold, [loss.inner()]);
+        self.actor = self.actor_optimizer.step(self.config.actor_learning_rate, self.actor.clone(), gradients); // Adam + L2
+        ActorStepReport { loss, gradient_norm }
+    }
+
+    /// Eq. 1-2: `theta' <- tau theta + (1 - tau) theta'` for the actor and the critic.
+    pub fn soft_update_targets(&mut self) {
+        let _flush = FlushDenormals::new();
+        let tau = self.config.tau;
+        self.target_actor = soft_update(self.target_actor.clone(), &self.actor, tau); // Eq. 2
+        self.target_critic = soft_update(self.target_critic.clone(), &self.critic, tau);
+        // Eq. 1
+    }
+}
+
+/// A minibatch as plain tensors.
+struct BatchTensors {
+    obs: Tensor<2>,
+    action: Tensor<2>,
+    reward: Tensor<2>,
+    next_obs: Tensor<2>,
+    /// `gamma * (1 - terminal)` per transition, `[len, 1]`.
+    discount: Tensor<2>,
+}
+
+/// Read a tensor's values as f32.
+pub(crate) fn read_f32<const D: usize>(tensor: Tensor<D>) -> Vec<f32> {
+    tensor.into_data().try_into_vec::<f32>().expect("network outputs are f32")
+}
+
+/// The gradient threshold (MATLAB's `GradientThreshold` with the "l2norm" method, burn's
+/// `GradientClipping::Norm`): each parameter tensor's gradient `g` with L2 norm above
+/// `threshold` becomes `g * threshold / norm`. Reads the `scalars` back in the same transfer as
+/// the norms and returns them with the global gradient norm before clipping.
+///
+/// The same arithmetic as burn's clipping (`threshold / (norm + f32::MIN_POSITIVE)`, applied
+/// only below 1), with the norms computed once and shared with the report, and no tensor
+/// operation at all for the parameters under the threshold.
+pub fn clip_gradients_per_parameter<M: Module, const N: usize>(
+    module: &M,
+    gradients: &mut GradientsParams,
+    threshold: f32,
+    scalars: [Tensor<1>; N],
+) -> ([f32; N], f32) {
+    struct SumSquares<'a> {
+        gradients: &'a GradientsParams,
+        parts: Vec<Tensor<1>>,
+    }
+    impl ModuleVisitor for SumSquares<'_> {
+        fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
+            if let Some(gradient) = self.gradients.get::<D>(param.id) {
+                self.parts.push(gradient.square().sum());
+            }
+        }
+    }
+    struct Clip<'a> {
+        gradients: &'a mut GradientsParams,
+        norms: std::slice::Iter<'a, f32>,
+        threshold: f32,
+    }
+    impl ModuleVisitor for Clip<'_> {
+        fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
+            let Some(gradient) = self.gradients.remove::<D>(param.id) else {
+                return;
+            };
+            let norm = *self.norms.next().expect("one norm per gradient");
+            let coefficient = self.threshold / (norm + f32::MIN_POSITIVE);
+            let gradient = if coefficient < 1.0 { gradient.mul_scalar(coefficient) } else { gradient };
+            self.gradients.register::<D>(param.id, gradient);
+        }
+    }
+    let mut sum_squares = SumSquares { gradients, parts: scalars.to_vec() };
+    module.visit(&mut sum_squares);
+    let values = read_f32(Tensor::cat(sum_squares.parts, 0)); // one transfer
+    let mut scalars_out = [0.0; N];
+    scalars_out.copy_from_slice(&values[..N]);
+    let norms: Vec<f32> = values[N..].iter().map(|sum| sum.sqrt()).collect();
+    let global_norm = values[N..].iter().sum::<f32>().sqrt();
+    module.visit(&mut Clip { gradients, norms: norms.iter(), threshold });
+    (scalars_out, global_norm)
+}
+
+/// Soft target update on any module pair whose parameters share ids (a target made by
+/// `online.valid()` or a clone): each target parameter becomes `tau * online + (1 - tau) *
+/// target`, computed on the target's (plain) device. Both modules are visited in the same order;
+/// a parameter id that differs there is a programmer error and panics.
+pub fn soft_update<M: Module>(target: M, online: &M, tau: f32) -> M {
+    struct Collect {
+        values: Vec<(ParamId, Box<dyn Any + Send>)>,
+    }
+    impl ModuleVisitor for Collect {
+        fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
+            self.values.push((param.id, Box::new(param.val().inner())));
+        }
+    }
+    struct Blend {
+        online: std::vec::IntoIter<(ParamId, Box<dyn Any + Send>)>,
+        tau: f32,
+    }
+    impl ModuleMapper for Blend {
+        fn map_float<const D: usize>(&mut self, param: Param<Tensor<D>>) -> Param<Tensor<D>> {
+            let (online_id, online) = self.online.next().expect("target has more parameters than online");
+            assert_eq!(online_id, param.id, "target and online modules must share parameter ids");
+            let online = *online.downcast::<Tensor<D>>().expect("same parameter rank");
+            let tau = self.tau;
+            param.map(|target| online.mul_scalar(tau) + target.mul_scalar(1.0 - tau))
+            // Eq. 1-2
+        }
+    }
+    let mut collect = Collect { values: Vec::new() };
+    online.visit(&mut collect);
+    target.map(&mut Blend { online: collect.values.into_iter(), tau })
+}

@@ -1,0 +1,293 @@
+//! The update step against values known by hand.
+
+use ddpg::burn::module::{Module, Param};
+use ddpg::burn::nn::Linear;
+use ddpg::burn::tensor::{Device, Tensor, TensorData};
+use ddpg::{soft_update, Agent, AgentConfig, Minibatch, NoiseConfig};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+
+use crate::common::{parameters, random_minibatch, small_config};
+
+/// A 3-state chain s0 -> s1 -> s2 -> end, reward 1 per step whatever the action, so
+/// Q(s2) = 1, Q(s1) = 1 + gamma, Q(s0) = 1 + gamma + gamma^2 for every action.
+#[test]
+fn critic_learns_the_known_q_of_a_deterministic_chain() {
+    let gamma = 0.9f32;
+    let config = AgentConfig {
+        obs_dim: 3,
+        actor_hidden_sizes: [16, 16],
+        critic_hidden_sizes: [32, 16],
+        critic_learning_rate: 3e-3,
+        gamma,
+        tau: 0.05,
+        seed: 5,
+        ..AgentConfig::default()
+    };
+    let mut agent = Agent::new(&config, &NoiseConfig::default()).unwrap();
+    let one_hot = |state: usize| {
+        let mut obs = [0.0f32; 3];
+        obs[state] = 1.0;
+        obs
+    };
+    let bounds = config.action_bounds();
+    let mut rng = ChaCha8Rng::seed_from_u64(1);
+    let mut random_action = move || -> [f32; 2] {
+        [rng.random_range(bounds[0].0..bounds[0].1), rng.random_range(bounds[1].0..bounds[1].1)]
+    };
+    let mut batch = Minibatch::with_capacity(96, 3, 2);
+    for _ in 0..32 {
+        batch.push(&one_hot(0), &random_action(), 1.0, &one_hot(1), false);
+        batch.push(&one_hot(1), &random_action(), 1.0, &one_hot(2), false);
+        batch.push(&one_hot(2), &random_action(), 1.0, &[0.0; 3], true);
+    }
+    for _ in 0..1500 {
+        agent.update(&batch);
+    }
+    let known_q = [1.0 + gamma + gamma * gamma, 1.0 + gamma, 1.0];
+    for (state, known) in known_q.iter().enumerate() {
+        for _ in 0..5 {
+            let q = agent.q_values(&one_hot(state), &random_action(), 1)[0];
+            assert!((q - known).abs() < 0.05, "Q(s{state}) = {q}, known {known}");
+        }
+    }
+}
+
+#[test]
+fn the_actor_step_raises_q_and_leaves_the_critic() {
+    let config = small_config(4);
+    let mut agent = Agent::new(&config, &NoiseConfig::default()).unwrap();
+    let batch = random_minibatch(&config, 64, 3);
+    for _ in 0..20 {
+        agent.critic_step(&batch);
+    }
+    let mean = |values: Vec<f32>| values.iter().sum::<f32>() / values.len() as f32;
+    let critic_before = parameters(agent.critic());
+    let q_before = mean(agent.q_values_of_policy(&batch.obs, batch.len()));
+    let mut losses = Vec::new();
+    for _ in 0..30 {
+        losses.push(agent.actor_step(&batch).loss);
+    }
+    let q_after = mean(agent.q_values_of_policy(&batch.obs, batch.len()));
+    assert!(q_after > q_before + 1e-3, "Q(s, mu(s)) went from {q_before} to {q_after}");
+    assert!(losses.last().unwrap() < losses.first().unwrap(), "actor loss {losses:?}");
+    assert_eq!(parameters(agent.critic()), critic_before, "the actor step must not move the critic");
+}
+
+fn linear(weights: [f32; 4], biases: [f32; 2], device: &Device) -> Linear {
+    ddpg::networks::linear_from_values(2, 2, weights.to_vec(), biases.to_vec(), device)
+}
+
+#[test]
+fn soft_update_equals_the_formula_on_hand_values() {
+    let device = Device::flex();
+    let online = linear([1.0, 2.0, 3.0, 4.0], [0.5, -0.5], &device.clone().autodiff());
+    // The target shares the online parameter ids, as one made by `valid()` does.
+    let values = linear([-1.0, 0.0, 10.0, 0.25], [2.0, 8.0], &device);
+    let target = Linear {
+        weight: Param::initialized(online.weight.id, values.weight.val()),
+        bias: Some(Param::initialized(online.bias.as_ref().unwrap().id, values.bias.as_ref().unwrap().val())),
+    };
+    let tau = 0.25f32;
+    let updated = soft_update(target, &online, tau);
+    // theta' <- tau theta + (1 - tau) theta', by hand:
+    assert_eq!(
+        parameters(&updated),
+        vec![
+            vec![0.25 * 1.0 - 0.75 * 1.0, 0.25 * 2.0 + 0.75 * 0.0, 0.25 * 3.0 + 0.75 * 10.0, 0.25 * 4.0 + 0.75 * 0.25],
+            vec![0.25 * 0.5 + 0.75 * 2.0, 0.25 * -0.5 + 0.75 * 8.0],
+        ]
+    );
+    assert_eq!(parameters(&updated), vec![vec![-0.5, 0.5, 8.25, 1.1875], vec![1.625, 5.875]]);
+    // Twice: the formula applied to its own result.
+    let twice = soft_update(updated, &online, tau);
+    let expected: Vec<f32> = [-0.5f32, 0.5, 8.25, 1.1875]
+        .iter()
+        .zip([1.0f32, 2.0, 3.0, 4.0])
+        .map(|(target, online)| tau * online + (1.0 - tau) * target)
+        .collect();
+    assert_eq!(parameters(&twice)[0], expected);
+}
+
+#[test]
+fn agent_targets_follow_tau_after_each_update() {
+    let config = AgentConfig { tau: 1.0, ..small_config(4) };
+    let mut agent = Agent::new(&config, &NoiseConfig::default()).unwrap();
+    let batch = random_minibatch(&config, 32, 4);
+    agent.update(&batch);
+    // tau = 1: the targets are copies of the updated online networks.
+    assert_eq!(parameters(agent.target_actor()), parameters(agent.actor()));
+    assert_eq!(parameters(agent.target_critic()), parameters(agent.critic()));
+
+    let config = small_config(4);
+    let mut agent = Agent::new(&config, &NoiseConfig::default()).unwrap();
+    let target_before = parameters(agent.target_critic());
+    agent.update(&batch);
+    let online_after = parameters(agent.critic());
+    let tau = config.tau;
+    for ((target, before), online) in parameters(agent.target_critic()).iter().zip(&target_before).zip(&online_after) {
+        for ((target, before), online) in target.iter().zip(before).zip(online) {
+            assert!((target - (tau * online + (1.0 - tau) * before)).abs() < 1e-7);
+        }
+    }
+}
+
+#[test]
+fn terminal_targets_are_not_bootstrapped_and_truncated_ones_are() {
+    let config = small_config(4);
+    let agent = Agent::new(&config, &NoiseConfig::default()).unwrap();
+    let obs = [0.1, 0.2, 0.3, 0.4];
+    let next_obs = [0.9, 0.8, 0.7, 0.6];
+    let action = [0.2, -0.1];
+    let reward = 0.75;
+    let mut batch = Minibatch::default();
+    batch.push(&obs, &action, reward, &next_obs, true); // terminal: collision, map explored
+    batch.push(&obs, &action, reward, &next_obs, false); // truncated: step limit
+    let targets = agent.bellman_targets(&batch);
+    // Fresh agent: the targets equal the online networks, so Q'(s', mu'(s')) is the online value.
+    let next_q = agent.q_values_of_policy(&next_obs, 1)[0];
+    assert!(next_q.abs() > 1e-3, "the check needs a non-zero bootstrap, got {next_q}");
+    assert_eq!(targets[0], reward, "a terminal transition is not bootstrapped");
+    let bootstrapped = reward + config.gamma * next_q;
+    assert!((targets[1] - bootstrapped).abs() < 1e-6, "{} vs {bootstrapped}", targets[1]);
+    assert_ne!(targets[0], targets[1]);
+}
+
+#[test]
+fn update_reports_its_losses_mean_q_and_gradient_norms() {
+    let config = small_config(4);
+    let mut agent = Agent::new(&config, &NoiseConfig::default()).unwrap();
+    let batch = random_minibatch(&config, 32, 6);
+    let expected_mean_q = agent.q_values(&batch.obs, &batch.action, batch.len()).iter().sum::<f32>() / 32.0;
+    let targets = agent.bellman_targets(&batch);
+    let q = agent.q_values(&batch.obs, &batch.action, batch.len());
+    let expected_loss = q.iter().zip(&targets).map(|(q, y)| (y - q).powi(2)).sum::<f32>() / 32.0;
+    let report = agent.update(&batch);
+    assert!((report.mean_q - expected_mean_q).abs() < 1e-5);
+    assert!((report.critic_loss - expected_loss).abs() < 1e-5 * expected_loss.max(1.0));
+    assert!(report.critic_gradient_norm > 0.0 && report.critic_gradient_norm.is_finite());
+    assert!(report.actor_gradient_norm > 0.0 && report.actor_gradient_norm.is_finite());
+    assert_eq!(report.update_count, 1);
+    assert_eq!(agent.update_count(), 1);
+}
+
+/// The plain tensors the update feeds to the autodiff networks must act as constants that give
+/// the same gradients as autodiff inputs.
+#[test]
+fn plain_inputs_give_the_same_gradients_as_autodiff_inputs() {
+    use ddpg::burn::optim::GradientsParams;
+    let config = small_config(4);
+    let device = Device::flex();
+    let train = device.clone().autodiff();
+    let critic = ddpg::Critic::new(&config, &train);
+    let batch = random_minibatch(&config, 8, 2);
+    let gradients_with = |input_device: &Device| {
+        let obs = Tensor::<2>::from_data(TensorData::new(batch.obs.clone(), [8, 4]), input_device);
+        let action = Tensor::<2>::from_data(TensorData::new(batch.action.clone(), [8, 2]), input_device);
+        let loss = critic.forward(obs, action).square().mean();
+        let gradients = GradientsParams::from_grads(loss.backward(), &critic);
+        let weight: Tensor<2> = gradients.get(critic.obs_hidden_1.weight.id).unwrap();
+        weight.into_data().try_into_vec::<f32>().unwrap()
+    };
+    assert_eq!(gradients_with(&device), gradients_with(&train));
+    let _ = critic.valid();
+}
+
+/// The gradient threshold equals burn's per-parameter `GradientClipping::Norm` on every
+/// parameter, clipped or not, and reports the global norm before clipping.
+#[test]
+fn the_gradient_threshold_matches_burns_per_parameter_norm_clipping() {
+    use ddpg::burn::grad_clipping::GradientClipping;
+    use ddpg::burn::module::ModuleVisitor;
+    use ddpg::burn::optim::GradientsParams;
+    let config = small_config(4);
+    let train = Device::flex().autodiff();
+    let critic = ddpg::Critic::new(&config, &train);
+    let batch = random_minibatch(&config, 16, 12);
+    let compute_gradients = || {
+        let obs = Tensor::<2>::from_data(TensorData::new(batch.obs.clone(), [16, 4]), &train);
+        let action = Tensor::<2>::from_data(TensorData::new(batch.action.clone(), [16, 2]), &train);
+        // A large loss, so that some parameters exceed the threshold and some do not.
+        let loss = critic.forward(obs, action).sub_scalar(3.0).square().mean();
+        GradientsParams::from_grads(loss.backward(), &critic)
+    };
+    let gradients = compute_gradients();
+    // The threshold between the 4th and 5th largest parameter norms: half are clipped.
+    struct Norms<'a>(&'a GradientsParams, Vec<f32>);
+    impl ModuleVisitor for Norms<'_> {
+        fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
+            let gradient: Tensor<D> = self.0.get(param.id).unwrap();
+            self.1.push(gradient.square().sum().sqrt().into_scalar::<f32>());
+        }
+    }
+    let mut norms = Norms(&gradients, Vec::new());
+    critic.visit(&mut norms);
+    let mut norms = norms.1;
+    norms.sort_by(f32::total_cmp);
+    let threshold = 0.5 * (norms[3] + norms[4]);
+
+    struct Compare<'a> {
+        ours: &'a GradientsParams,
+        original: &'a GradientsParams,
+        threshold: f32,
+        clipped_count: usize,
+        sum_squares: f32,
+    }
+    impl ModuleVisitor for Compare<'_> {
+        fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
+            let original: Tensor<D> = self.original.get(param.id).unwrap();
+            let values = original.clone().into_data().try_into_vec::<f32>().unwrap();
+            let norm = values.iter().map(|v| v * v).sum::<f32>().sqrt();
+            self.sum_squares += norm * norm;
+            self.clipped_count += usize::from(norm > self.threshold);
+            let burn = GradientClipping::Norm(self.threshold).clip_gradient(original);
+            let ours: Tensor<D> = self.ours.get(param.id).unwrap();
+            let burn = burn.into_data().try_into_vec::<f32>().unwrap();
+            let ours = ours.into_data().try_into_vec::<f32>().unwrap();
+            for (a, b) in ours.iter().zip(&burn) {
+                assert!((a - b).abs() <= 1e-6 * b.abs().max(1e-3), "{a} vs {b}");
+            }
+        }
+    }
+    let mut ours = compute_gradients();
+    let ([], global_norm) = ddpg::clip_gradients_per_parameter(&critic, &mut ours, threshold, []);
+    let mut compare = Compare { ours: &ours, original: &gradients, threshold, clipped_count: 0, sum_squares: 0.0 };
+    critic.visit(&mut compare);
+    assert_eq!(compare.clipped_count, 4);
+    assert!((global_norm - compare.sum_squares.sqrt()).abs() < 1e-4 * global_norm);
+}
+
+/// The fused Adam gives burn's `Adam` + `WeightDecayConfig` parameters, step after step.
+#[test]
+fn fused_adam_equals_burns_adam() {
+    use ddpg::burn::optim::decay::WeightDecayConfig;
+    use ddpg::burn::optim::{AdamConfig, GradientsParams};
+    let config = small_config(4);
+    let train = Device::flex().autodiff();
+    let start = ddpg::Critic::new(&config, &train);
+    let batch = random_minibatch(&config, 16, 13);
+    let step_all = |mut optimizer: ddpg::burn::optim::ModuleOptimizer| {
+        let mut critic = start.clone();
+        for step in 0..6 {
+            let obs = Tensor::<2>::from_data(TensorData::new(batch.obs.clone(), [16, 4]), &train);
+            let action = Tensor::<2>::from_data(TensorData::new(batch.action.clone(), [16, 2]), &train);
+            let loss = critic.forward(obs, action).sub_scalar(step as f32).square().mean();
+            let gradients = GradientsParams::from_grads(loss.backward(), &critic);
+            critic = optimizer.step(1e-2, critic.clone(), gradients);
+        }
+        parameters(&critic)
+    };
+    let burn =
+        step_all(AdamConfig::new().with_epsilon(1e-8).with_weight_decay(Some(WeightDecayConfig::new(1e-2))).init());
+    let fused = step_all(ddpg::adam::FusedAdam::new(1e-8, 1e-2).into_module_optimizer());
+    let start = parameters(&start);
+    let (mut moved, mut total) = (0, 0);
+    for ((burn, fused), start) in burn.iter().zip(&fused).zip(&start) {
+        for ((b, f), s) in burn.iter().zip(fused).zip(start) {
+            assert!((b - f).abs() <= 1e-6 * b.abs().max(1.0), "burn {b}, fused {f}");
+            moved += usize::from((b - s).abs() > 1e-3);
+            total += 1;
+        }
+    }
+    assert!(moved * 2 > total, "only {moved} of {total} parameters moved");
+}
