@@ -100,7 +100,7 @@ fn load_config(path: Option<&Path>) -> Result<(SimConfig, PathBuf)> {
         None => Ok((SimConfig::default(), PathBuf::from("."))),
         Some(path) => {
             // The shared run file also has the other processes' sections.
-            let others = ["agent", "noise", "actor", "replay", "learner", "metrics", "recording", "eval"];
+            let others = ["agent", "noise", "run", "actor", "replay", "learner"];
             let config = SimConfig::from_file(path, &others)?;
             Ok((config, path.parent().unwrap_or(Path::new(".")).to_path_buf()))
         }

@@ -4,7 +4,7 @@
 use sim::config::SimConfig;
 use std::path::Path;
 
-const OTHERS: &[&str] = &["agent", "noise", "actor", "replay", "learner"];
+const OTHERS: &[&str] = &["agent", "noise", "run", "actor", "replay", "learner"];
 
 #[test]
 fn the_defaults_are_the_papers_values() {

@@ -1,0 +1,261 @@
+//! The process sections of the run's TOML file: `[run]` (shared by every process), `[actor]`,
+//! `[replay]` and `[learner]`. Every bound is in the config and checked at start-up.
+
+use serde::{Deserialize, Serialize};
+
+/// Every top-level section a run file may hold, whichever crate owns it.
+pub const ALL_SECTIONS: &[&str] =
+    &["run", "actor", "replay", "learner", "agent", "noise", "world", "robot", "laser", "occupancy", "reward", "episode"];
+
+/// A bound violated by a process section.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[error("{field}: {message}")]
+pub struct SectionError {
+    /// Dotted field name.
+    pub field: String,
+    /// What is wrong, with the allowed range.
+    pub message: String,
+}
+
+fn check(field: &str, ok: bool, message: impl FnOnce() -> String) -> Result<(), SectionError> {
+    if ok {
+        Ok(())
+    } else {
+        Err(SectionError { field: field.into(), message: message() })
+    }
+}
+
+fn range_u64(field: &str, value: u64, lo: u64, hi: u64) -> Result<(), SectionError> {
+    check(field, (lo..=hi).contains(&value), || format!("must be in [{lo}, {hi}], got {value}"))
+}
+
+fn range_f64(field: &str, value: f64, lo: f64, hi: f64) -> Result<(), SectionError> {
+    check(field, value.is_finite() && value >= lo && value <= hi, || format!("must be in [{lo}, {hi}], got {value}"))
+}
+
+fn address(field: &str, value: &str) -> Result<(), SectionError> {
+    check(field, value.parse::<std::net::SocketAddr>().is_ok(), || {
+        format!("must be an IP:port socket address such as 127.0.0.1:50061, got \"{value}\"")
+    })
+}
+
+/// `[run]`: what every process of one run shares.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RunSection {
+    /// Prefix of the run's iceoryx2 service names (unique per run on a host).
+    pub service_prefix: String,
+    /// Largest number of actor processes in the run: sizes the shared-memory services, count.
+    pub actors_max: u32,
+    /// The replay server's gRPC address.
+    pub replay_address: String,
+    /// The learner's gRPC address.
+    pub learner_address: String,
+    /// Largest gRPC message, bytes (both directions, server and client).
+    pub grpc_message_bytes_max: u64,
+    /// Base seed of the run; each process derives its own streams from it.
+    pub seed: u64,
+}
+
+impl Default for RunSection {
+    fn default() -> Self {
+        Self {
+            service_prefix: "explore".into(),
+            actors_max: 16,
+            replay_address: "127.0.0.1:50061".into(),
+            learner_address: "127.0.0.1:50062".into(),
+            grpc_message_bytes_max: 16 << 20,
+            seed: 1,
+        }
+    }
+}
+
+impl RunSection {
+    /// Checks every bound.
+    pub fn validate(&self) -> Result<(), SectionError> {
+        check(
+            "run.service_prefix",
+            !self.service_prefix.is_empty()
+                && self.service_prefix.len() <= 64
+                && self.service_prefix.chars().all(|c| c.is_ascii_alphanumeric() || "-_".contains(c)),
+            || format!("must be 1 to 64 of [A-Za-z0-9_-], got \"{}\"", self.service_prefix),
+        )?;
+        range_u64("run.actors_max", self.actors_max as u64, 1, 256)?;
+        address("run.replay_address", &self.replay_address)?;
+        address("run.learner_address", &self.learner_address)?;
+        range_u64("run.grpc_message_bytes_max", self.grpc_message_bytes_max, 1 << 16, 1 << 30)
+    }
+}
+
+/// `[actor]`: one env-actor process.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ActorSection {
+    /// Envs stepped per actor process (K), count.
+    pub envs: u32,
+    /// Threads stepping the K envs (1 = the actor's own thread), count.
+    pub step_threads: u32,
+    /// Actor processes per core for `deploy/local.sh`, count.
+    pub actors_per_core: f64,
+    /// Before the first weights arrive: `"random"` (uniform actions) or `"initial"` (the
+    /// actor's own seeded initial network).
+    pub initial_policy: String,
+    /// Uniformly random actions for this many env steps of the actor, before the policy acts.
+    pub random_steps: u64,
+    /// First reconnect delay after the learner's weight stream breaks, milliseconds.
+    pub reconnect_backoff_initial_ms: u64,
+    /// Largest reconnect delay, milliseconds.
+    pub reconnect_backoff_max_ms: u64,
+    /// Stop after this many env steps (0 = until told to stop), steps.
+    pub env_steps_max: u64,
+    /// Sleep between ticks, milliseconds (0 = as fast as possible): slows actors down to share
+    /// a small machine with the learner.
+    pub tick_sleep_ms: u64,
+}
+
+impl Default for ActorSection {
+    fn default() -> Self {
+        Self {
+            envs: 4,
+            step_threads: 1,
+            actors_per_core: 0.5,
+            initial_policy: "random".into(),
+            random_steps: 2_000,
+            reconnect_backoff_initial_ms: 50,
+            reconnect_backoff_max_ms: 2_000,
+            env_steps_max: 0,
+            tick_sleep_ms: 0,
+        }
+    }
+}
+
+impl ActorSection {
+    /// Checks every bound.
+    pub fn validate(&self) -> Result<(), SectionError> {
+        range_u64("actor.envs", self.envs as u64, 1, 1024)?;
+        range_u64("actor.step_threads", self.step_threads as u64, 1, 64)?;
+        range_f64("actor.actors_per_core", self.actors_per_core, 0.01, 16.0)?;
+        check("actor.initial_policy", ["random", "initial"].contains(&self.initial_policy.as_str()), || {
+            format!("must be \"random\" or \"initial\", got \"{}\"", self.initial_policy)
+        })?;
+        range_u64("actor.reconnect_backoff_initial_ms", self.reconnect_backoff_initial_ms, 1, 60_000)?;
+        range_u64("actor.reconnect_backoff_max_ms", self.reconnect_backoff_max_ms, self.reconnect_backoff_initial_ms, 600_000)?;
+        range_u64("actor.tick_sleep_ms", self.tick_sleep_ms, 0, 10_000)
+    }
+}
+
+/// `[replay]`: the replay server.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ReplaySection {
+    /// Ring capacity, transitions (preallocated).
+    pub capacity: u64,
+    /// Sampling starts once replay holds this many transitions.
+    pub sample_min_size: u64,
+    /// Target samples per insert (Reverb's SampleToInsertRatio), transitions sampled per
+    /// transition inserted.
+    pub samples_per_insert: f64,
+    /// Allowed lead of sampling over the target, transitions.
+    pub samples_per_insert_tolerance: f64,
+    /// Longest a sampler waits for the rate limiter before it re-checks for shutdown,
+    /// milliseconds.
+    pub rate_limit_timeout_ms: u64,
+    /// Largest number of minibatches produced ahead of the learner, count.
+    pub prefetch_max: u32,
+    /// Records an actor may have in flight in shared memory per subscriber, samples (slices).
+    pub subscriber_buffer: u32,
+    /// Largest slice of transitions per shared-memory sample, records.
+    pub slice_len_max: u32,
+    /// Episode summaries kept for the learner until it collects them, count.
+    pub episode_queue_max: u32,
+    /// How long the receive loop sleeps in its WaitSet without a wake-up, milliseconds.
+    pub wait_timeout_ms: u64,
+}
+
+impl Default for ReplaySection {
+    fn default() -> Self {
+        Self {
+            capacity: 1_000_000,
+            sample_min_size: 1_000,
+            samples_per_insert: 16.0,
+            samples_per_insert_tolerance: 20_000.0,
+            rate_limit_timeout_ms: 200,
+            prefetch_max: 4,
+            subscriber_buffer: 64,
+            slice_len_max: 1024,
+            episode_queue_max: 10_000,
+            wait_timeout_ms: 100,
+        }
+    }
+}
+
+impl ReplaySection {
+    /// Checks every bound.
+    pub fn validate(&self) -> Result<(), SectionError> {
+        range_u64("replay.capacity", self.capacity, 1_000, 100_000_000)?;
+        range_u64("replay.sample_min_size", self.sample_min_size, 1, self.capacity)?;
+        range_f64("replay.samples_per_insert", self.samples_per_insert, 0.0, 10_000.0)?;
+        range_f64("replay.samples_per_insert_tolerance", self.samples_per_insert_tolerance, 1.0, 1e12)?;
+        range_u64("replay.rate_limit_timeout_ms", self.rate_limit_timeout_ms, 1, 60_000)?;
+        range_u64("replay.prefetch_max", self.prefetch_max as u64, 1, 256)?;
+        range_u64("replay.subscriber_buffer", self.subscriber_buffer as u64, 1, 4096)?;
+        range_u64("replay.slice_len_max", self.slice_len_max as u64, 1, 1 << 16)?;
+        range_u64("replay.episode_queue_max", self.episode_queue_max as u64, 1, 1_000_000)?;
+        range_u64("replay.wait_timeout_ms", self.wait_timeout_ms, 1, 10_000)
+    }
+}
+
+/// `[learner]`: the learner.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct LearnerSection {
+    /// Publish weights every this many updates, updates.
+    pub broadcast_every_updates: u64,
+    /// Write a checkpoint every this many updates (and at the end), updates.
+    pub checkpoint_every_updates: u64,
+    /// Checkpoints kept in the run directory, count.
+    pub checkpoints_kept: u32,
+    /// Stop after this many episodes from all actors together (paper: 500), episodes.
+    pub episode_budget: u64,
+    /// Stop when the mean return of the last `stop_window_episodes` reaches this (paper: 100).
+    pub stop_mean_return: f64,
+    /// Episodes in the stop rule's moving mean (paper: 50), episodes.
+    pub stop_window_episodes: u32,
+    /// Stop after this many updates whatever else (a bound), updates.
+    pub updates_max: u64,
+    /// Period of the one-line progress log, seconds.
+    pub progress_period_s: f64,
+    /// Longest wait for replay (connect or a batch) before the learner gives up, seconds.
+    pub replay_timeout_s: f64,
+}
+
+impl Default for LearnerSection {
+    fn default() -> Self {
+        Self {
+            broadcast_every_updates: 50,
+            checkpoint_every_updates: 5_000,
+            checkpoints_kept: 3,
+            episode_budget: 500,
+            stop_mean_return: 100.0,
+            stop_window_episodes: 50,
+            updates_max: 10_000_000,
+            progress_period_s: 5.0,
+            replay_timeout_s: 120.0,
+        }
+    }
+}
+
+impl LearnerSection {
+    /// Checks every bound.
+    pub fn validate(&self) -> Result<(), SectionError> {
+        range_u64("learner.broadcast_every_updates", self.broadcast_every_updates, 1, 1_000_000)?;
+        range_u64("learner.checkpoint_every_updates", self.checkpoint_every_updates, 1, 100_000_000)?;
+        range_u64("learner.checkpoints_kept", self.checkpoints_kept as u64, 1, 1000)?;
+        range_u64("learner.episode_budget", self.episode_budget, 1, 100_000_000)?;
+        range_f64("learner.stop_mean_return", self.stop_mean_return, -1e12, 1e12)?;
+        range_u64("learner.stop_window_episodes", self.stop_window_episodes as u64, 1, 100_000)?;
+        range_u64("learner.updates_max", self.updates_max, 1, u64::MAX)?;
+        range_f64("learner.progress_period_s", self.progress_period_s, 0.05, 3600.0)?;
+        range_f64("learner.replay_timeout_s", self.replay_timeout_s, 0.1, 86_400.0)
+    }
+}
