@@ -1,1 +1,307 @@
-//! Placeholder: filled in by a later issue.
+//! The env-actor process: K simulated robots stepped together, one batched policy call per tick,
+//! exploration noise, transitions published to replay over iceoryx2 (one slice per tick), episode
+//! summaries at each episode end, and weights received over gRPC and swapped in between ticks.
+//!
+//! Threads: the stepping loop runs on the caller's thread; a small tokio runtime on a second
+//! thread holds the weight subscription (reconnecting with bounded backoff) and the signal
+//! handlers. The latest weights wait in a one-slot mailbox (latest wins) until the next tick.
+
+pub mod config;
+pub mod weights;
+
+use anyhow::{bail, Context, Result};
+use config::ActorConfig;
+use ddpg::{ExplorationNoise, Policy};
+use iceoryx2::prelude::*;
+use proto::records::{self, EpisodeSummary, Transition};
+use rand::{Rng, SeedableRng};
+use sim::env::{BatchEnv, EndReason, Env, Start, StepOutcome};
+use std::path::PathBuf;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+use std::time::Duration;
+
+/// What an actor did, written to `<run-dir>/actor-<id>-summary.json` at exit.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct ActorSummary {
+    /// Env steps taken (all K envs).
+    pub env_steps: u64,
+    /// Transitions published.
+    pub transitions_published: u64,
+    /// Transitions that failed their own check before publishing (never sent).
+    pub transitions_invalid: u64,
+    /// Episodes finished.
+    pub episodes: u64,
+    /// Weight messages received.
+    pub weights_received: u64,
+    /// Weight messages refused (wrong shape or hash, corrupt).
+    pub weights_rejected: u64,
+    /// Policy version acting at the end.
+    pub policy_version: u64,
+    /// Highest policy version stamped on a published transition.
+    pub max_published_policy_version: u64,
+    /// Why the loop ended.
+    pub stop_reason: String,
+    /// Weight broadcast latency, learner publication to receipt, (p50, p99) microseconds.
+    pub broadcast_latency_us: Option<(u64, u64)>,
+}
+
+impl ActorSummary {
+    /// The summary as a small JSON object.
+    pub fn to_json(&self, actor_id: u32) -> String {
+        format!(
+            "{{\"actor_id\":{actor_id},\"broadcast_latency_p50_us\":{},\"broadcast_latency_p99_us\":{},\"env_steps\":{},\"transitions_published\":{},\"transitions_invalid\":{},\"episodes\":{},\"weights_received\":{},\"weights_rejected\":{},\"policy_version\":{},\"max_published_policy_version\":{},\"stop_reason\":\"{}\"}}\n",
+            self.broadcast_latency_us.map_or("null".into(), |l| l.0.to_string()),
+            self.broadcast_latency_us.map_or("null".into(), |l| l.1.to_string()),
+            self.env_steps,
+            self.transitions_published,
+            self.transitions_invalid,
+            self.episodes,
+            self.weights_received,
+            self.weights_rejected,
+            self.policy_version,
+            self.max_published_policy_version,
+            self.stop_reason
+        )
+    }
+}
+
+/// The seed of episode `episode` of env `env` of actor `actor` in a run seeded `run_seed`
+/// (SplitMix64 of the parts: distinct streams, same seeds on a rerun).
+pub fn episode_seed(run_seed: u64, actor: u32, env: u32, episode: u64) -> u64 {
+    let mut z = run_seed
+        ^ (actor as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15)
+        ^ (env as u64).wrapping_mul(0xC2B2_AE3D_27D4_EB4F)
+        ^ episode.wrapping_mul(0x1656_67B1_9E37_79F9);
+    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+    z ^ (z >> 31)
+}
+
+fn end_code(end: Option<EndReason>) -> u32 {
+    match end {
+        Some(EndReason::Explored) => records::END_EXPLORED,
+        Some(EndReason::Bumped) => records::END_BUMPED,
+        _ => records::END_STEP_LIMIT,
+    }
+}
+
+/// Runs one actor until `stop` is set, the learner-independent step bound is reached, or an
+/// error. `run_dir` receives the summary file.
+pub fn run(config: ActorConfig, run_dir: PathBuf, stop: Arc<AtomicBool>) -> Result<ActorSummary> {
+    let actor_id = config.actor_id;
+    let k = config.actor.envs as usize;
+    let obs_dim = config.agent.obs_dim;
+    if obs_dim > records::OBS_CAPACITY {
+        bail!("agent.obs_dim {obs_dim} exceeds the record capacity {}", records::OBS_CAPACITY);
+    }
+
+    // The envs.
+    let source = sim::load_map_source(&config.sim, &config.sim.world.map, &config.base_dir)
+        .with_context(|| format!("loading map `{}`", config.sim.world.map))?;
+    let start = Start::from(&config.sim.episode.start);
+    let mut episode_counters = vec![0u64; k];
+    let mut envs = Vec::with_capacity(k);
+    for env_id in 0..k {
+        let mut env = Env::new(&config.sim, source.clone())?;
+        env.reset(episode_seed(config.run.seed, actor_id, env_id as u32, 0), &start)
+            .with_context(|| format!("env {env_id}: first reset"))?;
+        envs.push(env);
+    }
+    let mut batch = BatchEnv::new(envs, config.actor.step_threads as usize)?;
+
+    // The policy and the noise.
+    let mut policy = config.initial_policy();
+    let bounds = config.agent.action_bounds();
+    let mut noises: Vec<ExplorationNoise> =
+        (0..k).map(|env_id| ExplorationNoise::new(&config.noise, 2, (actor_id as u64) << 20 | env_id as u64)).collect();
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(episode_seed(config.run.seed, actor_id, u32::MAX, 0));
+    let mut have_weights = false;
+
+    // Shared memory: one slice of K transitions per tick, a wake-up after each send.
+    let node = NodeBuilder::new().create::<ipc::Service>().map_err(|e| anyhow::anyhow!("iceoryx2 node: {e:?}"))?;
+    let limits = proto::services::Limits {
+        actors_max: config.run.actors_max as usize,
+        subscriber_buffer: config.replay.subscriber_buffer as usize,
+    };
+    let prefix = &config.run.service_prefix;
+    let transitions_service = proto::services::transitions(&node, prefix, limits)?;
+    let episodes_service = proto::services::episodes(&node, prefix, limits)?;
+    let wake_service = proto::services::wake(&node, prefix, limits)?;
+    let publisher = transitions_service
+        .publisher_builder()
+        .initial_max_slice_len(k)
+        .create()
+        .map_err(|e| anyhow::anyhow!("transition publisher: {e:?}"))?;
+    let episode_publisher =
+        episodes_service.publisher_builder().create().map_err(|e| anyhow::anyhow!("episode publisher: {e:?}"))?;
+    let notifier = wake_service.notifier_builder().create().map_err(|e| anyhow::anyhow!("wake notifier: {e:?}"))?;
+
+    // Weights arrive on another thread; the newest waits in the mailbox.
+    let mailbox = weights::Mailbox::default();
+    let subscription = weights::spawn_subscription(&config, mailbox.clone(), stop.clone())?;
+
+    let mut summary = ActorSummary::default();
+    let mut observations = vec![0.0f32; k * obs_dim];
+    let mut actions = vec![0.0f32; k * 2];
+    let mut env_actions = vec![[0.0f32; 2]; k];
+    let mut outcomes: Vec<Result<StepOutcome, sim::env::StepError>> = vec![Ok(StepOutcome::default()); k];
+    let mut records_out = vec![Transition::zeroed(); k];
+    let mut sequence = 0u64;
+    let tick_sleep = Duration::from_millis(config.actor.tick_sleep_ms);
+    tracing::info!(actor_id, envs = k, service_prefix = %prefix, learner = %config.run.learner_address, "actor started");
+
+    summary.stop_reason = loop {
+        if stop.load(Ordering::Relaxed) {
+            break "signal".into();
+        }
+        if config.actor.env_steps_max > 0 && summary.env_steps >= config.actor.env_steps_max {
+            break "env_steps_max".into();
+        }
+        // Swap in the newest weights between ticks, never mid-step.
+        if let Some(frame) = mailbox.take() {
+            summary.weights_received += 1;
+            match policy.load_weights(&frame) {
+                Ok(version) => {
+                    have_weights = true;
+                    tracing::debug!(actor_id, version, "weights swapped in");
+                }
+                Err(error) => {
+                    summary.weights_rejected += 1;
+                    tracing::warn!(actor_id, %error, "weights rejected; keeping policy v{}", policy.version());
+                }
+            }
+        }
+        let version = if have_weights { policy.version() } else { 0 };
+
+        // One batched policy call, noise per env.
+        batch.observations(&mut observations);
+        let random =
+            summary.env_steps < config.actor.random_steps || (!have_weights && config.actor.initial_policy == "random");
+        if random {
+            for a in actions.chunks_exact_mut(2) {
+                for (value, (low, high)) in a.iter_mut().zip(&bounds) {
+                    *value = rng.random_range(*low..=*high);
+                }
+            }
+        } else {
+            policy.act(&observations, k, &mut actions);
+            for (a, noise) in actions.chunks_exact_mut(2).zip(&mut noises) {
+                noise.perturb(a, &bounds);
+            }
+        }
+        for (slot, a) in env_actions.iter_mut().zip(actions.chunks_exact(2)) {
+            *slot = [a[0], a[1]];
+        }
+        batch.step(&env_actions, &mut outcomes);
+
+        // Records, checked where written.
+        let mut count = 0;
+        for env_id in 0..k {
+            let outcome = match &outcomes[env_id] {
+                Ok(outcome) => *outcome,
+                Err(error) => bail!("env {env_id}: {error}"),
+            };
+            summary.env_steps += 1;
+            let env = &batch.envs()[env_id];
+            let mut record = Transition::zeroed();
+            record.actor_id = actor_id;
+            record.env_id = env_id as u32;
+            record.step_index = outcome.info.step_index;
+            record.episode_id = episode_counters[env_id];
+            record.sequence = sequence;
+            record.policy_version = version;
+            record.obs_dim = obs_dim as u32;
+            record.flags = if outcome.terminal {
+                records::FLAG_TERMINAL
+            } else if outcome.truncated {
+                records::FLAG_TRUNCATED
+            } else {
+                0
+            };
+            record.reward = outcome.reward as f32;
+            record.action = env_actions[env_id];
+            record.obs[..obs_dim].copy_from_slice(&observations[env_id * obs_dim..(env_id + 1) * obs_dim]);
+            record.next_obs[..obs_dim].copy_from_slice(env.observation());
+            if let Err(error) = record.validate() {
+                summary.transitions_invalid += 1;
+                tracing::warn!(actor_id, env_id, %error, "transition failed its check; not published");
+            } else {
+                records_out[count] = record;
+                count += 1;
+                sequence += 1;
+            }
+        }
+        if count > 0 {
+            let sample = publisher.loan_slice_uninit(count).map_err(|e| anyhow::anyhow!("loan: {e:?}"))?;
+            let sample = sample.write_from_slice(&records_out[..count]);
+            sample.send().map_err(|e| anyhow::anyhow!("send: {e:?}"))?;
+            let _ = notifier.notify();
+            summary.transitions_published += count as u64;
+            summary.max_published_policy_version = summary.max_published_policy_version.max(version);
+        }
+
+        // Episode ends: a summary each, then a new episode with a fresh seed.
+        for env_id in 0..k {
+            let Ok(outcome) = outcomes[env_id] else { continue };
+            if !(outcome.terminal || outcome.truncated) {
+                continue;
+            }
+            let stats = *batch.envs()[env_id].episode();
+            let episode = EpisodeSummary {
+                layout_version: records::LAYOUT_VERSION,
+                actor_id,
+                env_id: env_id as u32,
+                end_reason: end_code(stats.end),
+                episode_id: episode_counters[env_id],
+                policy_version: version,
+                episode_return: stats.return_sum,
+                coverage: stats.coverage,
+                distance_m: stats.distance_m,
+                steps: stats.steps,
+                reserved: 0,
+            };
+            let _ = episode_publisher.send_copy(episode);
+            summary.episodes += 1;
+            episode_counters[env_id] += 1;
+            noises[env_id].reset();
+            let seed = episode_seed(config.run.seed, actor_id, env_id as u32, episode_counters[env_id]);
+            batch.envs_mut()[env_id].reset(seed, &start).with_context(|| format!("env {env_id}: reset"))?;
+        }
+        if count > 0 {
+            let _ = notifier.notify();
+        }
+        if !tick_sleep.is_zero() {
+            std::thread::sleep(tick_sleep);
+        }
+    };
+    summary.policy_version = if have_weights { policy.version() } else { 0 };
+    summary.broadcast_latency_us = mailbox.latency_percentiles_us();
+    stop.store(true, Ordering::Relaxed);
+    let _ = subscription.join();
+    std::fs::create_dir_all(&run_dir).ok();
+    let path = run_dir.join(format!("actor-{actor_id}-summary.json"));
+    std::fs::write(&path, summary.to_json(actor_id)).with_context(|| format!("writing {}", path.display()))?;
+    tracing::info!(
+        actor_id,
+        env_steps = summary.env_steps,
+        transitions = summary.transitions_published,
+        episodes = summary.episodes,
+        policy_version = summary.policy_version,
+        reason = %summary.stop_reason,
+        "actor stopped"
+    );
+    Ok(summary)
+}
+
+/// The policy before the first weights: the actor's own seeded network (`initial`) or, with
+/// `random`, a network that is never asked (uniform actions are used instead).
+impl ActorConfig {
+    fn initial_policy(&self) -> Policy {
+        let mut agent = self.agent.clone();
+        agent.seed = agent.seed.wrapping_add(self.actor_id as u64 + 1);
+        let device = ddpg::burn::tensor::Device::flex();
+        let network = ddpg::Actor::new(&agent, &device);
+        Policy::from_actor(&self.agent, &network, 0)
+    }
+}

@@ -1,0 +1,37 @@
+//! `actor --config FILE --run-dir DIR --actor-id N [--set section.field=value]...`
+
+use clap::Parser;
+use std::path::PathBuf;
+use std::sync::atomic::AtomicBool;
+use std::sync::Arc;
+
+#[derive(Parser)]
+#[command(name = "actor", about = "Env-actor process: steps simulated robots and publishes transitions")]
+struct Cli {
+    /// The run's TOML config.
+    #[arg(long)]
+    config: PathBuf,
+    /// Run directory (summary file).
+    #[arg(long, default_value = ".")]
+    run_dir: PathBuf,
+    /// This actor's id, below run.actors_max.
+    #[arg(long)]
+    actor_id: u32,
+    /// Override a config field: section.field=value (repeatable).
+    #[arg(long = "set")]
+    sets: Vec<String>,
+}
+
+fn main() {
+    tracing_subscriber::fmt()
+        .with_env_filter(tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into()))
+        .with_writer(std::io::stderr)
+        .init();
+    let cli = Cli::parse();
+    let result = actor::config::ActorConfig::load(&cli.config, &cli.sets, cli.actor_id)
+        .and_then(|config| actor::run(config, cli.run_dir.clone(), Arc::new(AtomicBool::new(false))));
+    if let Err(error) = result {
+        eprintln!("error: {error:#}");
+        std::process::exit(1);
+    }
+}

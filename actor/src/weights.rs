@@ -1,0 +1,141 @@
+//! The weight subscription: a tokio runtime on its own thread streams `SubscribeWeights` from the
+//! learner, reconnecting with bounded exponential backoff while the learner is away, and leaves
+//! the newest frame in a one-slot [`Mailbox`] (latest wins). It also turns SIGTERM / SIGINT into
+//! the actor's stop flag.
+
+use crate::config::ActorConfig;
+use anyhow::Result;
+use proto::v1::learner_client::LearnerClient;
+use proto::v1::WeightsRequest;
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::{Arc, Mutex};
+use std::time::Duration;
+
+/// One slot holding the newest weight frame not yet taken.
+#[derive(Debug, Clone, Default)]
+pub struct Mailbox {
+    slot: Arc<Mutex<Option<Vec<u8>>>>,
+    /// Newest version put in the mailbox (0 = none yet).
+    newest: Arc<AtomicU64>,
+    /// Broadcast latencies (learner publication to receipt here), microseconds; the first
+    /// `LATENCIES_MAX` only.
+    latencies_us: Arc<Mutex<Vec<u64>>>,
+}
+
+/// Broadcast latencies kept per actor (a bound).
+pub const LATENCIES_MAX: usize = 100_000;
+
+impl Mailbox {
+    /// Replaces whatever is waiting with `frame` of `version`, published by the learner at
+    /// `published_unix_ns`.
+    pub fn put(&self, version: u64, frame: Vec<u8>, published_unix_ns: i64) {
+        let now_ns =
+            std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_nanos() as i64);
+        if published_unix_ns > 0 && now_ns >= published_unix_ns {
+            let mut latencies = self.latencies_us.lock().expect("latency lock");
+            if latencies.len() < LATENCIES_MAX {
+                latencies.push(((now_ns - published_unix_ns) / 1000) as u64);
+            }
+        }
+        *self.slot.lock().expect("mailbox lock") = Some(frame);
+        self.newest.store(version, Ordering::Relaxed);
+    }
+
+    /// The (p50, p99) broadcast latency so far, microseconds, if any weights arrived.
+    pub fn latency_percentiles_us(&self) -> Option<(u64, u64)> {
+        let mut latencies = self.latencies_us.lock().expect("latency lock").clone();
+        if latencies.is_empty() {
+            return None;
+        }
+        latencies.sort_unstable();
+        let at = |q: f64| latencies[((latencies.len() - 1) as f64 * q).round() as usize];
+        Some((at(0.5), at(0.99)))
+    }
+    /// Takes the waiting frame, if any.
+    pub fn take(&self) -> Option<Vec<u8>> {
+        self.slot.lock().expect("mailbox lock").take()
+    }
+    /// Newest version received.
+    pub fn newest_version(&self) -> u64 {
+        self.newest.load(Ordering::Relaxed)
+    }
+}
+
+/// Starts the subscription thread; it ends when `stop` is set.
+pub fn spawn_subscription(
+    config: &ActorConfig,
+    mailbox: Mailbox,
+    stop: Arc<AtomicBool>,
+) -> Result<std::thread::JoinHandle<()>> {
+    let address = format!("http://{}", config.run.learner_address);
+    let actor_id = config.actor_id;
+    let message_bytes_max = config.run.grpc_message_bytes_max as usize;
+    let backoff_initial = Duration::from_millis(config.actor.reconnect_backoff_initial_ms);
+    let backoff_max = Duration::from_millis(config.actor.reconnect_backoff_max_ms);
+    let runtime = tokio::runtime::Builder::new_current_thread().enable_all().build()?;
+    Ok(std::thread::Builder::new().name("weights".into()).spawn(move || {
+        runtime.block_on(async move {
+            let stopper = stop.clone();
+            tokio::spawn(async move {
+                use tokio::signal::unix::{signal, SignalKind};
+                let (Ok(mut term), Ok(mut int)) = (signal(SignalKind::terminate()), signal(SignalKind::interrupt()))
+                else {
+                    return;
+                };
+                tokio::select! { _ = term.recv() => {}, _ = int.recv() => {} }
+                stopper.store(true, Ordering::Relaxed);
+            });
+            let mut backoff = backoff_initial;
+            while !stop.load(Ordering::Relaxed) {
+                let result = subscribe_once(&address, actor_id, message_bytes_max, &mailbox, &stop).await;
+                if stop.load(Ordering::Relaxed) {
+                    break;
+                }
+                match result {
+                    Ok(true) => backoff = backoff_initial, // got weights before the stream ended
+                    Ok(false) => {}
+                    Err(error) => tracing::debug!(actor_id, %error, ?backoff, "learner unavailable; retrying"),
+                }
+                // Bounded backoff, woken early by stop.
+                let deadline = tokio::time::Instant::now() + backoff;
+                while tokio::time::Instant::now() < deadline && !stop.load(Ordering::Relaxed) {
+                    tokio::time::sleep(Duration::from_millis(20)).await;
+                }
+                backoff = (backoff * 2).min(backoff_max);
+            }
+        });
+    })?)
+}
+
+/// One subscription: connect, stream until it breaks or `stop`. `Ok(true)` if weights arrived.
+async fn subscribe_once(
+    address: &str,
+    actor_id: u32,
+    message_bytes_max: usize,
+    mailbox: &Mailbox,
+    stop: &AtomicBool,
+) -> Result<bool> {
+    let channel = tonic::transport::Endpoint::from_shared(address.to_string())?
+        .connect_timeout(Duration::from_secs(2))
+        .connect()
+        .await?;
+    let mut client = LearnerClient::new(channel).max_decoding_message_size(message_bytes_max);
+    let request = WeightsRequest { actor_id, have_version: mailbox.newest_version() };
+    let mut stream = client.subscribe_weights(request).await?.into_inner();
+    let mut received = false;
+    loop {
+        let next = tokio::time::timeout(Duration::from_millis(200), stream.message()).await;
+        if stop.load(Ordering::Relaxed) {
+            return Ok(received);
+        }
+        match next {
+            Err(_) => continue, // no new weights yet: re-check stop
+            Ok(Ok(Some(weights))) => {
+                mailbox.put(weights.version, weights.frame.to_vec(), weights.published_unix_ns);
+                received = true;
+            }
+            Ok(Ok(None)) => return Ok(received),
+            Ok(Err(status)) => return Err(status.into()),
+        }
+    }
+}

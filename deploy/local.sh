@@ -1,0 +1,185 @@
+#!/usr/bin/env bash
+# deploy/local.sh: train on one host. Starts the replay server, the learner and N actors
+# (N = actors_per_core x cores, or --actors), prints where logs and checkpoints go, and waits.
+# The learner's finish or Ctrl-C stops everything in order (actors, learner, replay), leaving no
+# process and no iceoryx2 shared memory behind. A failed start stops the rest and exits non-zero
+# with that process's error.
+#
+#   deploy/local.sh [--config FILE] [--actors-per-core X | --actors N] [--run-dir DIR] [--resume]
+#                   [--set section.field=value]... [--no-build] [--debug]
+#
+# Environment: LOCAL_SH_BIN_DIR=DIR uses prebuilt replay/learner/actor binaries from DIR.
+set -euo pipefail
+
+root=$(cd "$(dirname "$0")/.." && pwd)
+config="$root/configs/default.toml"
+actors_per_core=""
+actors=""
+run_dir=""
+resume=0
+build=1
+profile=release
+sets=()
+
+die() { echo "local.sh: $*" >&2; exit 2; }
+while [ $# -gt 0 ]; do
+  case "$1" in
+    --config) config=${2:?--config needs a file}; shift 2 ;;
+    --actors-per-core) actors_per_core=${2:?--actors-per-core needs a number}; shift 2 ;;
+    --actors) actors=${2:?--actors needs a count}; shift 2 ;;
+    --run-dir) run_dir=${2:?--run-dir needs a folder}; shift 2 ;;
+    --resume) resume=1; shift ;;
+    --set) sets+=("${2:?--set needs section.field=value}"); shift 2 ;;
+    --no-build) build=0; shift ;;
+    --debug) profile=debug; shift ;;
+    -h|--help) sed -n '2,13p' "$0"; exit 0 ;;
+    *) die "unknown argument: $1 (see --help)" ;;
+  esac
+done
+[ -f "$config" ] || die "config file not found: $config"
+config=$(cd "$(dirname "$config")" && pwd)/$(basename "$config")
+
+# Binaries.
+if [ -n "${LOCAL_SH_BIN_DIR:-}" ]; then
+  bin="$LOCAL_SH_BIN_DIR"
+else
+  bin="$root/target/$profile"
+  if [ "$build" = 1 ]; then
+    flag=$([ "$profile" = release ] && echo --release || true)
+    echo "local.sh: building ($profile) ..."
+    (cd "$root" && cargo build $flag -p replay -p learner -p actor)
+  fi
+fi
+for b in replay learner actor; do
+  [ -x "$bin/$b" ] || die "missing binary $bin/$b (build it, or drop --no-build)"
+done
+
+# How many actors.
+cores=$(nproc)
+if [ -z "$actors" ]; then
+  if [ -z "$actors_per_core" ]; then
+    actors_per_core=$(awk '/^\[actor\]/{s=1;next} /^\[/{s=0} s && /^actors_per_core[ \t]*=/{gsub(/[^0-9.]/,"",$0); print; exit}' "$config")
+    actors_per_core=${actors_per_core:-0.5}
+  fi
+  actors=$(awk -v a="$actors_per_core" -v c="$cores" 'BEGIN{n=int(a*c+0.5); if(n<1)n=1; print n}')
+fi
+case "$actors" in ''|*[!0-9]*) die "--actors must be a positive integer, got '$actors'" ;; esac
+[ "$actors" -ge 1 ] || die "--actors must be at least 1"
+
+# The run directory and the run's own shared-memory prefix.
+if [ -z "$run_dir" ]; then
+  [ "$resume" = 0 ] || die "--resume needs --run-dir (the run to continue)"
+  run_dir="$root/runs/$(date +%Y%m%d-%H%M%S)"
+fi
+mkdir -p "$run_dir/logs" "$run_dir/checkpoints"
+run_dir=$(cd "$run_dir" && pwd)
+cp "$config" "$run_dir/config.toml"
+printf '%s\n' "${sets[@]+"${sets[@]}"}" > "$run_dir/overrides.txt"
+prefix="explore-$$-$(date +%s)"
+common=(--config "$config" --set "run.service_prefix=\"$prefix\"" --set "run.actors_max=$((actors + 1))")
+for s in "${sets[@]+"${sets[@]}"}"; do common+=(--set "$s"); done
+
+pids=()
+names=()
+stopping=0
+
+alive() { kill -0 "$1" 2>/dev/null; }
+stop_one() { # pid name timeout_s
+  local pid=$1 name=$2 t=$3 waited=0
+  alive "$pid" || { wait "$pid" 2>/dev/null || true; return; }
+  kill -TERM "$pid" 2>/dev/null || true
+  while alive "$pid" && [ "$waited" -lt $((t * 10)) ]; do sleep 0.1; waited=$((waited + 1)); done
+  if alive "$pid"; then echo "local.sh: $name did not stop in ${t}s; killing it" >&2; kill -KILL "$pid" 2>/dev/null || true; fi
+  wait "$pid" 2>/dev/null || true
+}
+stop_all() {
+  [ "$stopping" = 1 ] && return
+  stopping=1
+  local i
+  for i in "${!names[@]}"; do case "${names[$i]}" in actor-*) stop_one "${pids[$i]}" "${names[$i]}" 10 ;; esac; done
+  for i in "${!names[@]}"; do [ "${names[$i]}" = learner ] && stop_one "${pids[$i]}" learner 30; done
+  for i in "${!names[@]}"; do [ "${names[$i]}" = replay ] && stop_one "${pids[$i]}" replay 10; done
+  # Nothing of this run may stay in shared memory: every process removed its own on a clean
+  # exit; a killed one is cleaned by the next node that starts, so sweep with one.
+  if ls /dev/shm 2>/dev/null | grep -q "$prefix"; then rm -f /dev/shm/*"$prefix"* 2>/dev/null || true; fi
+}
+on_signal() { echo "local.sh: stopping (signal)"; stop_all; exit 130; }
+trap on_signal INT TERM
+trap 'stop_all' EXIT
+
+start() { # name args...
+  local name=$1; shift
+  "$@" > "$run_dir/logs/$name.log" 2>&1 &
+  pids+=($!)
+  names+=("$name")
+}
+failed_start() { # name
+  echo "local.sh: $1 failed to start:" >&2
+  tail -n 20 "$run_dir/logs/$1.log" >&2 || true
+  stop_all
+  exit 1
+}
+wait_port() { # name pid address
+  local name=$1 pid=$2 address=$3 i
+  local host=${address%:*} port=${address##*:}
+  for i in $(seq 1 300); do
+    alive "$pid" || failed_start "$name"
+    (exec 3<>"/dev/tcp/$host/$port") 2>/dev/null && return 0
+    sleep 0.1
+  done
+  echo "local.sh: $name did not open $address in 30 s" >&2
+  failed_start "$name"
+}
+setting() { # section key default: from --set overrides, else the config file
+  local section=$1 key=$2 default=$3 s v
+  for s in "${sets[@]+"${sets[@]}"}"; do
+    [ "${s%%=*}" = "$section.$key" ] && { v=${s#*=}; echo "${v//\"/}"; return; }
+  done
+  v=$(awk -v sec="[$section]" -v key="$key" '$0==sec{s=1;next} /^\[/{s=0} s && $1==key {sub(/^[^=]*=[ \t]*/,""); gsub(/"/,""); sub(/[ \t]*#.*/,""); print; exit}' "$config")
+  echo "${v:-$default}"
+}
+
+replay_address=$(setting run replay_address 127.0.0.1:50061)
+learner_address=$(setting run learner_address 127.0.0.1:50062)
+
+start replay "$bin/replay" "${common[@]}" --run-dir "$run_dir"
+wait_port replay "${pids[0]}" "$replay_address"
+learner_args=("${common[@]}" --run-dir "$run_dir")
+[ "$resume" = 1 ] && learner_args+=(--resume)
+start learner "$bin/learner" "${learner_args[@]}"
+wait_port learner "${pids[1]}" "$learner_address"
+for ((a = 0; a < actors; a++)); do
+  start "actor-$a" "$bin/actor" "${common[@]}" --run-dir "$run_dir" --actor-id "$a"
+done
+sleep 0.5
+for i in "${!names[@]}"; do alive "${pids[$i]}" || failed_start "${names[$i]}"; done
+
+cat <<TXT
+local.sh: running $actors actor(s) on $cores core(s); shared-memory prefix $prefix
+  run dir      $run_dir
+  logs         $run_dir/logs/{replay,learner,actor-N}.log
+  checkpoints  $run_dir/checkpoints
+  episodes     $run_dir/episodes.csv
+  replay gRPC  $replay_address    learner gRPC $learner_address
+  pids         $(for i in "${!names[@]}"; do printf '%s=%s ' "${names[$i]}" "${pids[$i]}"; done)
+TXT
+
+# Wait for the learner to finish; report actors that die on the way.
+learner_pid=${pids[1]}
+declare -A reported=()
+while alive "$learner_pid"; do
+  for i in "${!names[@]}"; do
+    if [ -z "${reported[$i]:-}" ] && ! alive "${pids[$i]}" && [ "${names[$i]}" != learner ]; then
+      echo "local.sh: ${names[$i]} exited (see its log)" >&2
+      reported[$i]=1
+    fi
+  done
+  sleep 0.5
+done
+status=0
+wait "$learner_pid" || status=$?
+echo "local.sh: learner finished (exit $status); stopping the rest"
+stop_all
+trap - EXIT
+echo "local.sh: done; run dir $run_dir"
+exit "$status"
