@@ -1,1 +1,281 @@
-//! Placeholder: filled in by a later issue.
+//! The learner process: samples minibatches from the replay server over gRPC, runs DDPG
+//! updates on a dedicated thread, broadcasts versioned actor weights over gRPC (latest wins),
+//! writes checkpoints and the episode log, and stops by the paper's rules.
+//!
+//! - [`config`]: the run file's sections, checked, and the agent-versus-simulator check.
+//! - [`feed`]: the replay `Sample` stream, reconnecting with bounded backoff.
+//! - [`batch`]: `SampleBatch` bytes into a ddpg `Minibatch`, every length checked.
+//! - [`trainer`]: the update loop, the stop rules, `learner-summary.json`.
+//! - [`server`]: the `Learner` gRPC service (weights stream, status).
+//! - [`checkpoint`]: the framed checkpoint files and `--resume`.
+//! - [`episodes`]: `episodes.csv` and the stop window.
+//!
+//! Entry point: [`start`] (then [`RunningLearner::wait`]) or [`run`]. Files left in the run
+//! directory: `learner-config.toml`, `episodes.csv`, `checkpoints/ckpt-<updates>.bin`,
+//! `learner-summary.json`.
+
+pub mod batch;
+pub mod checkpoint;
+pub mod config;
+pub mod episodes;
+pub mod feed;
+pub mod server;
+pub mod trainer;
+
+use std::net::SocketAddr;
+use std::path::{Path, PathBuf};
+use std::sync::{Arc, Mutex};
+use std::time::Duration;
+
+use anyhow::Context;
+use ddpg::Agent;
+use tokio::sync::{mpsc, oneshot, watch};
+use tokio::task::JoinHandle;
+
+pub use config::{ConfigError, LearnerConfig};
+pub use trainer::{LearnerSummary, StopReason};
+
+use crate::checkpoint::read_newest_checkpoint;
+use crate::episodes::{EpisodeLog, StopWindow};
+use crate::feed::{run_feed, FeedConfig};
+use crate::server::{read_progress, LearnerService, Progress, SharedProgress};
+use crate::trainer::Trainer;
+
+/// Longest wait for the gRPC server to close after the weight streams were ended.
+const SERVER_SHUTDOWN_TIMEOUT: Duration = Duration::from_secs(10);
+
+/// A request to stop (SIGTERM, SIGINT, or a test): the update thread finishes its current
+/// update, writes the checkpoint and the summary (stop reason `signal`) and the learner exits.
+#[derive(Debug, Clone)]
+pub struct StopHandle {
+    sender: Arc<watch::Sender<bool>>,
+}
+
+impl Default for StopHandle {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
+impl StopHandle {
+    /// A handle with no stop requested.
+    pub fn new() -> Self {
+        Self { sender: Arc::new(watch::channel(false).0) }
+    }
+
+    /// Requests the stop (idempotent).
+    pub fn request(&self) {
+        self.sender.send_replace(true);
+    }
+
+    /// Whether a stop was requested.
+    pub fn is_requested(&self) -> bool {
+        *self.sender.borrow()
+    }
+
+    /// A receiver that turns true on the request.
+    pub fn subscribe(&self) -> watch::Receiver<bool> {
+        self.sender.subscribe()
+    }
+}
+
+/// A started learner: the gRPC server is listening and the update thread is running.
+#[derive(Debug)]
+pub struct RunningLearner {
+    local_addr: SocketAddr,
+    done: oneshot::Receiver<anyhow::Result<LearnerSummary>>,
+    thread: std::thread::JoinHandle<()>,
+    shutdown: watch::Sender<bool>,
+    server: JoinHandle<Result<(), tonic::transport::Error>>,
+    feed: JoinHandle<()>,
+    progress_log: JoinHandle<()>,
+}
+
+/// Loads the agent and the counters: from the newest checkpoint when resuming, fresh otherwise.
+fn initial_state(config: &LearnerConfig, run_dir: &Path, resume: bool) -> anyhow::Result<(Agent, u64, StopWindow)> {
+    let window_len = config.learner.stop_window_episodes as usize;
+    if !resume {
+        let agent = Agent::new(&config.agent, &config.noise).context("creating the agent")?;
+        return Ok((agent, 0, StopWindow::new(window_len)));
+    }
+    let (path, saved) = read_newest_checkpoint(&run_dir.join("checkpoints"))?;
+    let agent = Agent::from_checkpoint_bytes(&config.agent, &config.noise, &saved.agent)
+        .map_err(|error| checkpoint::CheckpointFileError::Agent { path: path.clone(), error })?;
+    anyhow::ensure!(
+        agent.update_count() == saved.updates,
+        "checkpoint {}: learner counters say {} updates, the agent state {}",
+        path.display(),
+        saved.updates,
+        agent.update_count()
+    );
+    tracing::info!(checkpoint = %path.display(), updates = saved.updates, episodes = saved.episodes, "resuming");
+    Ok((agent, saved.episodes, StopWindow::restored(window_len, &saved.window)))
+}
+
+/// Starts the learner: creates the run directory's files, loads the agent (from the newest
+/// checkpoint when `resume`), listens on `run.learner_address` (port 0 picks a free port, see
+/// [`RunningLearner::local_addr`]), starts the replay feed, the update thread and the progress
+/// log. Must be called inside a tokio runtime.
+pub async fn start(
+    config: LearnerConfig,
+    run_dir: &Path,
+    resume: bool,
+    stop: StopHandle,
+) -> anyhow::Result<RunningLearner> {
+    std::fs::create_dir_all(run_dir.join("checkpoints"))
+        .with_context(|| format!("creating the run directory {}", run_dir.display()))?;
+    let config_copy = run_dir.join("learner-config.toml");
+    std::fs::write(&config_copy, &config.resolved_toml)
+        .with_context(|| format!("writing {}", config_copy.display()))?;
+    let (agent, episodes, window) = initial_state(&config, run_dir, resume)?;
+    let log_path = run_dir.join("episodes.csv");
+    let log = EpisodeLog::open(&log_path).with_context(|| format!("opening {}", log_path.display()))?;
+
+    let address: SocketAddr = config.run.learner_address.parse().context("run.learner_address")?;
+    let listener = tokio::net::TcpListener::bind(address)
+        .await
+        .with_context(|| format!("cannot listen on run.learner_address {address}"))?;
+    let local_addr = listener.local_addr().context("the learner's listening address")?;
+
+    let progress: SharedProgress = Arc::new(Mutex::new(Progress::default()));
+    let (weights_tx, weights_rx) = watch::channel(None);
+    let (shutdown_tx, shutdown_rx) = watch::channel(false);
+    let message_bytes_max = config.run.grpc_message_bytes_max as usize;
+    let service = LearnerService::new(weights_rx, shutdown_rx.clone(), progress.clone());
+    let mut server_shutdown = shutdown_rx.clone();
+    let server = tokio::spawn(
+        tonic::transport::Server::builder()
+            .add_service(service.into_server(message_bytes_max))
+            .serve_with_incoming_shutdown(tonic::transport::server::TcpIncoming::from(listener), async move {
+                let _ = server_shutdown.wait_for(|stop| *stop).await;
+            }),
+    );
+    tracing::info!(address = %local_addr, "learner serving weights");
+
+    let mut trainer = Trainer::new(config.clone(), agent, episodes, window, log, run_dir, weights_tx, progress.clone());
+    if resume {
+        // Actors get the resumed weights at once.
+        trainer.publish()?;
+    }
+
+    // Bound: replay.prefetch_max batches wait for the update thread (replay produces as many
+    // ahead of the reader).
+    let prefetch = config.replay.prefetch_max;
+    let (feed_tx, feed_rx) = mpsc::channel(prefetch as usize);
+    let feed = tokio::spawn(run_feed(
+        FeedConfig {
+            replay_address: config.run.replay_address.clone(),
+            batch_size: config.agent.minibatch_size as u32,
+            prefetch,
+            message_bytes_max,
+            timeout: Duration::from_secs_f64(config.learner.replay_timeout_s),
+        },
+        feed_tx,
+        stop.subscribe(),
+    ));
+
+    let progress_log = tokio::spawn(log_progress(
+        progress,
+        Duration::from_secs_f64(config.learner.progress_period_s),
+        config.learner.episode_budget,
+        shutdown_rx,
+    ));
+
+    let (done_tx, done) = oneshot::channel();
+    let thread = std::thread::Builder::new()
+        .name("learner-update".into())
+        .spawn(move || {
+            let _ = done_tx.send(trainer.run(feed_rx, stop));
+        })
+        .context("starting the update thread")?;
+
+    Ok(RunningLearner { local_addr, done, thread, shutdown: shutdown_tx, server, feed, progress_log })
+}
+
+impl RunningLearner {
+    /// Where the gRPC server listens.
+    pub fn local_addr(&self) -> SocketAddr {
+        self.local_addr
+    }
+
+    /// Waits for the update thread to stop, then ends the weight streams, shuts the gRPC server
+    /// down and returns the summary (or the error that stopped the learner).
+    pub async fn wait(self) -> anyhow::Result<LearnerSummary> {
+        let outcome = match self.done.await {
+            Ok(outcome) => outcome,
+            Err(_) => Err(anyhow::anyhow!("the update thread panicked")),
+        };
+        let _ = self.thread.join();
+        self.feed.abort();
+        // End every weight stream first: a graceful shutdown waits for open streams.
+        self.shutdown.send_replace(true);
+        let _ = self.progress_log.await;
+        match tokio::time::timeout(SERVER_SHUTDOWN_TIMEOUT, self.server).await {
+            Ok(Ok(Ok(()))) => {}
+            Ok(Ok(Err(error))) => tracing::warn!(%error, "gRPC server error at shutdown"),
+            Ok(Err(error)) => tracing::warn!(%error, "gRPC server task failed"),
+            Err(_) => tracing::warn!("gRPC server did not close within the shutdown timeout"),
+        }
+        outcome
+    }
+}
+
+/// Runs the learner to its end: [`start`] then [`RunningLearner::wait`].
+pub async fn run(
+    config: LearnerConfig,
+    run_dir: &Path,
+    resume: bool,
+    stop: StopHandle,
+) -> anyhow::Result<LearnerSummary> {
+    start(config, run_dir, resume, stop).await?.wait().await
+}
+
+/// The progress line, every `period` until shutdown.
+async fn log_progress(
+    progress: SharedProgress,
+    period: Duration,
+    episode_budget: u64,
+    mut shutdown: watch::Receiver<bool>,
+) {
+    let mut ticker = tokio::time::interval(period);
+    ticker.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
+    ticker.tick().await;
+    let mut previous = read_progress(&progress);
+    let mut previous_at = tokio::time::Instant::now();
+    loop {
+        tokio::select! {
+            _ = ticker.tick() => {}
+            _ = shutdown.wait_for(|stop| *stop) => return,
+        }
+        let now = tokio::time::Instant::now();
+        let current = read_progress(&progress);
+        let elapsed_s = now.duration_since(previous_at).as_secs_f64().max(1e-9);
+        tracing::info!("{}", progress_line(&previous, &current, elapsed_s, episode_budget));
+        previous = current;
+        previous_at = now;
+    }
+}
+
+/// `episodes 123/500 | mean return 12.3 | mean coverage 45.6 % | env steps/s 1234 | updates/s
+/// 456 | weight v789`, from two progress readings `elapsed_s` apart.
+pub fn progress_line(previous: &Progress, current: &Progress, elapsed_s: f64, episode_budget: u64) -> String {
+    let or_dash =
+        |value: Option<f64>, scale: f64| value.map_or_else(|| "-".to_string(), |v| format!("{:.1}", v * scale));
+    let steps_per_s = current.inserts_total.saturating_sub(previous.inserts_total) as f64 / elapsed_s;
+    let updates_per_s = current.updates.saturating_sub(previous.updates) as f64 / elapsed_s;
+    format!(
+        "episodes {}/{} | mean return {} | mean coverage {} % | env steps/s {:.0} | updates/s {:.0} | weight v{}",
+        current.episodes,
+        episode_budget,
+        or_dash(current.mean_return, 1.0),
+        or_dash(current.mean_coverage, 100.0),
+        steps_per_s,
+        updates_per_s,
+        current.weight_version
+    )
+}
+
+/// The run directory's checkpoint folder.
+pub fn checkpoints_dir(run_dir: &Path) -> PathBuf {
+    run_dir.join("checkpoints")
+}

@@ -1,0 +1,96 @@
+//! `learner --config FILE --run-dir DIR [--resume] [--set section.field=value]...`
+//!
+//! Parses the config, installs the signal handlers and runs [`learner::run`]. Exit status 0 when
+//! a stop rule or a signal ended training (summary written), 2 for a bad config, 1 for any other
+//! error.
+
+// burn allocates for every tensor operation: mimalloc is measurably faster (see ddpg's bench).
+#[global_allocator]
+static GLOBAL: mimalloc::MiMalloc = mimalloc::MiMalloc;
+
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+use clap::Parser;
+use learner::{LearnerConfig, StopHandle};
+
+/// The learner process of the distributed DDPG run.
+#[derive(Debug, Parser)]
+#[command(name = "learner", version, about)]
+struct Cli {
+    /// The run's TOML file.
+    #[arg(long, value_name = "FILE")]
+    config: PathBuf,
+    /// The run directory (checkpoints, episodes.csv, learner-summary.json).
+    #[arg(long, value_name = "DIR")]
+    run_dir: PathBuf,
+    /// Continue from the newest checkpoint in DIR/checkpoints.
+    #[arg(long)]
+    resume: bool,
+    /// Override one config field, `section.field=value` (value in TOML syntax); repeatable.
+    #[arg(long = "set", value_name = "SECTION.FIELD=VALUE")]
+    sets: Vec<String>,
+}
+
+/// SIGTERM or SIGINT requests the stop; a second one exits at once.
+async fn watch_signals(stop: StopHandle) {
+    use tokio::signal::unix::{signal, SignalKind};
+    let (mut terminate, mut interrupt) = match (signal(SignalKind::terminate()), signal(SignalKind::interrupt())) {
+        (Ok(terminate), Ok(interrupt)) => (terminate, interrupt),
+        (Err(error), _) | (_, Err(error)) => {
+            tracing::error!(%error, "cannot install signal handlers");
+            return;
+        }
+    };
+    tokio::select! {
+        _ = terminate.recv() => {}
+        _ = interrupt.recv() => {}
+    }
+    tracing::info!("stop requested: finishing the current update, then checkpoint and summary");
+    stop.request();
+    tokio::select! {
+        _ = terminate.recv() => {}
+        _ = interrupt.recv() => {}
+    }
+    tracing::warn!("second signal: exiting without waiting");
+    std::process::exit(130);
+}
+
+fn main() -> ExitCode {
+    tracing_subscriber::fmt()
+        .with_writer(std::io::stderr)
+        .with_ansi(std::io::IsTerminal::is_terminal(&std::io::stderr()))
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_default_env()
+                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info")),
+        )
+        .init();
+    let cli = Cli::parse();
+    let config = match LearnerConfig::load(&cli.config, &cli.sets) {
+        Ok(config) => config,
+        Err(error) => {
+            eprintln!("error: {error}");
+            return ExitCode::from(2);
+        }
+    };
+    // gRPC (server, replay client) needs little: the updates run on their own thread.
+    let runtime = match tokio::runtime::Builder::new_multi_thread().worker_threads(2).enable_all().build() {
+        Ok(runtime) => runtime,
+        Err(error) => {
+            eprintln!("error: starting the tokio runtime: {error}");
+            return ExitCode::FAILURE;
+        }
+    };
+    let result = runtime.block_on(async {
+        let stop = StopHandle::new();
+        tokio::spawn(watch_signals(stop.clone()));
+        learner::run(config, &cli.run_dir, cli.resume, stop).await
+    });
+    match result {
+        Ok(_) => ExitCode::SUCCESS,
+        Err(error) => {
+            eprintln!("error: {error:#}");
+            ExitCode::FAILURE
+        }
+    }
+}

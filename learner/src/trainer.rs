@@ -1,0 +1,295 @@
+//! The update loop, on its own thread (burn is synchronous and CPU bound): batches in, DDPG
+//! updates, episode counting and the stop rules, weight publication and checkpoints.
+
+use std::path::{Path, PathBuf};
+use std::time::{SystemTime, UNIX_EPOCH};
+
+use anyhow::Context;
+use ddpg::{Agent, Minibatch};
+use proto::sections::LearnerSection;
+use proto::v1::Weights;
+use serde::Serialize;
+use tokio::sync::{mpsc, watch};
+
+use crate::batch::decode_batch;
+use crate::checkpoint::{write_checkpoint, LearnerCheckpoint};
+use crate::config::LearnerConfig;
+use crate::episodes::{EpisodeLog, StopWindow};
+use crate::feed::FeedEvent;
+use crate::server::{Progress, SharedProgress};
+use crate::StopHandle;
+
+/// Why the learner stopped.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum StopReason {
+    /// `learner.episode_budget` episodes were counted.
+    EpisodeBudget,
+    /// The mean return of the last `learner.stop_window_episodes` reached
+    /// `learner.stop_mean_return`.
+    MeanReturn,
+    /// `learner.updates_max` updates were done.
+    UpdatesMax,
+    /// SIGTERM or SIGINT (or a programmatic stop request).
+    Signal,
+}
+
+impl StopReason {
+    /// The name written to `learner-summary.json`.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            StopReason::EpisodeBudget => "episode_budget",
+            StopReason::MeanReturn => "mean_return",
+            StopReason::UpdatesMax => "updates_max",
+            StopReason::Signal => "signal",
+        }
+    }
+}
+
+/// `<run-dir>/learner-summary.json`.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct LearnerSummary {
+    /// Updates done.
+    pub updates: u64,
+    /// The newest published policy version (0 = none).
+    pub weight_version: u64,
+    /// Episodes counted.
+    pub episodes: u64,
+    /// Why training stopped.
+    pub stop_reason: StopReason,
+    /// Mean return of the stop window (`null` without episodes).
+    pub mean_return_last_window: Option<f64>,
+}
+
+/// The paper's stop rules, in order: the episode budget, the moving mean return (only over a
+/// full window), and the update bound.
+pub fn stop_rule(learner: &LearnerSection, episodes: u64, window: &StopWindow, updates: u64) -> Option<StopReason> {
+    if episodes >= learner.episode_budget {
+        return Some(StopReason::EpisodeBudget);
+    }
+    if window.is_full() && window.mean_return().is_some_and(|mean| mean >= learner.stop_mean_return) {
+        return Some(StopReason::MeanReturn);
+    }
+    if updates >= learner.updates_max {
+        return Some(StopReason::UpdatesMax);
+    }
+    None
+}
+
+/// The update thread's state.
+pub struct Trainer {
+    config: LearnerConfig,
+    agent: Agent,
+    episodes: u64,
+    window: StopWindow,
+    log: EpisodeLog,
+    run_dir: PathBuf,
+    weights: watch::Sender<Option<Weights>>,
+    weight_version: u64,
+    progress: SharedProgress,
+    minibatch: Minibatch,
+    inserts_total: u64,
+    malformed_batches: u64,
+}
+
+impl Trainer {
+    /// A trainer continuing from `agent` with `episodes` counted and the stop `window`.
+    #[allow(clippy::too_many_arguments)]
+    pub fn new(
+        config: LearnerConfig,
+        agent: Agent,
+        episodes: u64,
+        window: StopWindow,
+        log: EpisodeLog,
+        run_dir: &Path,
+        weights: watch::Sender<Option<Weights>>,
+        progress: SharedProgress,
+    ) -> Self {
+        let minibatch =
+            Minibatch::with_capacity(config.agent.minibatch_size, config.agent.obs_dim, config.agent.action_dim);
+        let trainer = Self {
+            config,
+            agent,
+            episodes,
+            window,
+            log,
+            run_dir: run_dir.to_path_buf(),
+            weights,
+            weight_version: 0,
+            progress,
+            minibatch,
+            inserts_total: 0,
+            malformed_batches: 0,
+        };
+        trainer.report(false);
+        trainer
+    }
+
+    /// Updates done.
+    pub fn updates(&self) -> u64 {
+        self.agent.update_count()
+    }
+
+    /// Publishes the actor's current weights, version = the update count.
+    pub fn publish(&mut self) -> anyhow::Result<()> {
+        let version = self.agent.update_count();
+        let frame = ddpg::weights::encode_actor(&self.config.agent, self.agent.actor(), version)
+            .context("encoding the actor's weights")?;
+        let published_unix_ns =
+            SystemTime::now().duration_since(UNIX_EPOCH).map(|d| d.as_nanos() as i64).unwrap_or_default();
+        self.weights.send_replace(Some(Weights {
+            version,
+            network_hash: self.config.agent.network_config_hash(),
+            frame: frame.into(),
+            published_unix_ns,
+        }));
+        self.weight_version = version;
+        self.report(false);
+        Ok(())
+    }
+
+    /// Writes a checkpoint of the agent and the learner's counters.
+    pub fn checkpoint(&self) -> anyhow::Result<PathBuf> {
+        let agent = self.agent.checkpoint_bytes().context("encoding the agent checkpoint")?;
+        let checkpoint = LearnerCheckpoint {
+            updates: self.agent.update_count(),
+            episodes: self.episodes,
+            window: self.window.entries(),
+            agent,
+        };
+        let path = write_checkpoint(
+            &self.run_dir.join("checkpoints"),
+            &checkpoint,
+            self.config.learner.checkpoints_kept as usize,
+        )?;
+        tracing::debug!(path = %path.display(), "checkpoint written");
+        Ok(path)
+    }
+
+    fn summary(&self, stop_reason: StopReason) -> LearnerSummary {
+        LearnerSummary {
+            updates: self.agent.update_count(),
+            weight_version: self.weight_version,
+            episodes: self.episodes,
+            stop_reason,
+            mean_return_last_window: self.window.mean_return(),
+        }
+    }
+
+    fn report(&self, finished: bool) {
+        let mut progress = self.progress.lock().unwrap_or_else(|poisoned| poisoned.into_inner());
+        *progress = Progress {
+            updates: self.agent.update_count(),
+            weight_version: self.weight_version,
+            episodes: self.episodes,
+            mean_return: self.window.mean_return(),
+            mean_coverage: self.window.mean_coverage(),
+            inserts_total: self.inserts_total,
+            malformed_batches: self.malformed_batches,
+            finished,
+        };
+    }
+
+    /// Counts a batch's episodes, then updates on its transitions unless a stop rule or a stop
+    /// request came first.
+    #[allow(clippy::manual_is_multiple_of)] // u64::is_multiple_of is newer than rust-version 1.85.
+    fn on_batch(&mut self, batch: proto::v1::SampleBatch, stop: &StopHandle) -> anyhow::Result<()> {
+        self.inserts_total = self.inserts_total.max(batch.inserts_total);
+        for episode in &batch.episodes {
+            self.episodes += 1;
+            self.window.push(episode.episode_return, episode.coverage);
+            self.log.append(episode).with_context(|| format!("writing {}", self.log.path().display()))?;
+        }
+        if !batch.episodes.is_empty() {
+            self.log.flush().with_context(|| format!("writing {}", self.log.path().display()))?;
+        }
+        let agent = &self.config.agent;
+        if let Err(error) =
+            decode_batch(&batch, agent.obs_dim, agent.action_dim, agent.minibatch_size, &mut self.minibatch)
+        {
+            self.malformed_batches += 1;
+            // Bounded logging: the first ten, then at powers of two.
+            if self.malformed_batches <= 10 || self.malformed_batches.is_power_of_two() {
+                tracing::warn!(%error, malformed_batches_total = self.malformed_batches, "malformed batch dropped");
+            }
+            return Ok(());
+        }
+        if self.minibatch.is_empty()
+            || stop.is_requested()
+            || stop_rule(&self.config.learner, self.episodes, &self.window, self.updates()).is_some()
+        {
+            return Ok(());
+        }
+        let report = self.agent.update(&self.minibatch);
+        if !(report.critic_loss.is_finite() && report.actor_loss.is_finite()) {
+            tracing::warn!(critic_loss = report.critic_loss, actor_loss = report.actor_loss, "non-finite loss");
+        }
+        let updates = report.update_count;
+        if updates % self.config.learner.broadcast_every_updates == 0 {
+            self.publish()?;
+        }
+        if updates % self.config.learner.checkpoint_every_updates == 0 {
+            self.checkpoint()?;
+        }
+        Ok(())
+    }
+
+    /// The loop: runs until a stop rule, a stop request, or a feed failure. On a stop it writes
+    /// the final checkpoint and `learner-summary.json`; on a failure it writes a checkpoint (best
+    /// effort) and returns the error.
+    pub fn run(mut self, mut feed: mpsc::Receiver<FeedEvent>, stop: StopHandle) -> anyhow::Result<LearnerSummary> {
+        let outcome = loop {
+            if let Some(reason) = stop_rule(&self.config.learner, self.episodes, &self.window, self.updates()) {
+                break Ok(reason);
+            }
+            if stop.is_requested() {
+                break Ok(StopReason::Signal);
+            }
+            match feed.blocking_recv() {
+                Some(FeedEvent::Batch(batch)) => {
+                    if let Err(error) = self.on_batch(batch, &stop) {
+                        break Err(error);
+                    }
+                }
+                Some(FeedEvent::Failed(message)) => break Err(anyhow::anyhow!(message)),
+                None if stop.is_requested() => break Ok(StopReason::Signal),
+                None => break Err(anyhow::anyhow!("the replay feed ended unexpectedly")),
+            }
+            self.report(false);
+        };
+        let checkpoint = self.checkpoint();
+        self.report(true);
+        match outcome {
+            Ok(reason) => {
+                let path = checkpoint?;
+                let summary = self.summary(reason);
+                write_summary(&self.run_dir, &summary)?;
+                tracing::info!(
+                    stop_reason = reason.as_str(),
+                    updates = summary.updates,
+                    episodes = summary.episodes,
+                    checkpoint = %path.display(),
+                    "learner finished"
+                );
+                Ok(summary)
+            }
+            Err(error) => {
+                if let Err(checkpoint_error) = checkpoint {
+                    tracing::error!(error = %format!("{checkpoint_error:#}"), "final checkpoint failed");
+                }
+                Err(error)
+            }
+        }
+    }
+}
+
+/// Writes `<run-dir>/learner-summary.json` atomically.
+pub fn write_summary(run_dir: &Path, summary: &LearnerSummary) -> anyhow::Result<()> {
+    let path = run_dir.join("learner-summary.json");
+    let tmp = run_dir.join("learner-summary.json.tmp");
+    let mut text = serde_json::to_string_pretty(summary).context("encoding the summary")?;
+    text.push('\n');
+    std::fs::write(&tmp, text).with_context(|| format!("writing {}", tmp.display()))?;
+    std::fs::rename(&tmp, &path).with_context(|| format!("writing {}", path.display()))?;
+    Ok(())
+}

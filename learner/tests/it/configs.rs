@@ -1,0 +1,73 @@
+//! Config loading: the agent must match the simulator; unknown fields and bad bounds are named.
+
+use learner::LearnerConfig;
+
+/// Parses `tiny config + extra` with `overrides`; `expected` are substrings of the error (or
+/// empty for success).
+fn check(extra: &str, overrides: &[&str], expected: &[&str]) {
+    let text = format!("{}\n{extra}", crate::tiny_config_text("127.0.0.1:1"));
+    // `extra` may repeat a section of the tiny config: apply it as overrides instead.
+    let overrides: Vec<String> = overrides.iter().map(|s| s.to_string()).collect();
+    let result = LearnerConfig::parse(&text, "run.toml", &overrides);
+    if expected.is_empty() {
+        result.unwrap_or_else(|e| panic!("expected a valid config, got: {e}"));
+        return;
+    }
+    let message = match result {
+        Ok(_) => panic!("expected an error naming {expected:?}"),
+        Err(e) => e.to_string(),
+    };
+    assert!(message.starts_with("run.toml: "), "the error names the file: {message}");
+    for needle in expected {
+        assert!(message.contains(needle), "`{needle}` missing in: {message}");
+    }
+}
+
+#[test]
+fn the_tiny_config_is_valid() {
+    check("", &[], &[]);
+}
+
+#[test]
+fn obs_dim_must_equal_the_laser_beams() {
+    check("", &["laser.beams=5"], &["agent.obs_dim", "laser.beams (5)", "got 4"]);
+    check("", &["agent.obs_dim=7"], &["agent.obs_dim", "laser.beams (4)", "got 7"]);
+}
+
+#[test]
+fn action_bounds_must_equal_the_robot_bounds() {
+    check("", &["robot.v_max_mps=0.5"], &["agent.v_max_m_per_s", "robot.v_max_mps (0.5)", "got 0.4"]);
+    check("", &["agent.v_min_m_per_s=0.1"], &["agent.v_min_m_per_s", "robot.v_min_mps (0)"]);
+    check("", &["robot.w_max_radps=0.3"], &["agent.w_max_rad_per_s", "robot.w_max_radps (0.3)"]);
+    // With one action dimension there is no angular velocity to compare.
+    check("", &["robot.w_max_radps=0.3", "agent.action_dim=1"], &[]);
+}
+
+#[test]
+fn unknown_fields_and_sections_are_named() {
+    check("", &["learner.bogus_field=1"], &["learner", "bogus_field"]);
+    check("", &["agent.bogus_field=1"], &["agent", "bogus_field"]);
+    check("", &["robot.bogus_field=1"], &["robot", "bogus_field"]);
+    check("[bogus_section]\nx = 1\n", &[], &["bogus_section", "unknown section"]);
+}
+
+#[test]
+fn bounds_are_checked_with_the_field_and_range() {
+    check("", &["learner.episode_budget=0"], &["learner.episode_budget", "[1, "]);
+    check("", &["agent.tau=2.0"], &["agent.tau", "(0, 1]", "got 2"]);
+    check("", &["run.learner_address=nowhere"], &["run.learner_address"]);
+    check("", &["noise.sigma=-1.0"], &["noise.sigma"]);
+}
+
+#[test]
+fn the_repository_default_config_loads() {
+    let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../configs/default.toml");
+    let config = LearnerConfig::load(&path, &[]).unwrap_or_else(|e| panic!("{e}"));
+    assert_eq!(config.agent.obs_dim, 50);
+}
+
+#[test]
+fn a_missing_file_is_named() {
+    let error = LearnerConfig::load(std::path::Path::new("/nonexistent/run.toml"), &[]).unwrap_err();
+    assert!(error.to_string().contains("/nonexistent/run.toml"), "{error}");
+}

@@ -1,0 +1,159 @@
+//! Whole learner runs in-process against the fake replay: weights reach a subscriber, the
+//! episode budget stops the run, files are written; resume publishes the resumed weights at
+//! once and a stop request ends with reason `signal`; an unreachable replay is an error.
+
+use std::path::Path;
+
+use ddpg::Policy;
+use learner::checkpoint::list_checkpoints;
+use learner::episodes::CSV_HEADER;
+use learner::{LearnerConfig, StopHandle, StopReason};
+use proto::v1::learner_client::LearnerClient;
+use proto::v1::{StatusRequest, WeightsRequest};
+
+use crate::fake_replay;
+
+fn config(replay: std::net::SocketAddr, overrides: &[&str]) -> LearnerConfig {
+    let overrides: Vec<String> = overrides.iter().map(|s| s.to_string()).collect();
+    LearnerConfig::parse(&crate::tiny_config_text(&replay.to_string()), "run.toml", &overrides).unwrap()
+}
+
+async fn client(address: std::net::SocketAddr) -> LearnerClient<tonic::transport::Channel> {
+    LearnerClient::connect(format!("http://{address}")).await.unwrap()
+}
+
+fn read_summary(run_dir: &Path) -> serde_json::Value {
+    let text = std::fs::read_to_string(run_dir.join("learner-summary.json")).unwrap();
+    serde_json::from_str(&text).unwrap()
+}
+
+fn episode_rows(run_dir: &Path) -> Vec<String> {
+    let text = std::fs::read_to_string(run_dir.join("episodes.csv")).unwrap();
+    let mut lines = text.lines().map(str::to_string);
+    assert_eq!(lines.next().as_deref(), Some(CSV_HEADER));
+    lines.collect()
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_run_broadcasts_weights_stops_on_the_episode_budget_and_resumes() {
+    let run_dir = tempfile::tempdir().unwrap();
+    let run_dir = run_dir.path();
+
+    // First run: batches flow, no episodes until the subscriber holds weights.
+    let (replay, controls) = fake_replay::start(4).await;
+    let config = config(replay, &[]);
+    let agent_config = config.agent.clone();
+    let running = learner::start(config, run_dir, false, StopHandle::new()).await.unwrap();
+    let mut learner = client(running.local_addr()).await;
+    let mut weights =
+        learner.subscribe_weights(WeightsRequest { actor_id: 1, have_version: 0 }).await.unwrap().into_inner();
+    controls.gate.send_replace(true);
+    let first = weights.message().await.unwrap().expect("weights before the end");
+    assert!(first.version > 0 && first.version % 3 == 0, "version {}", first.version);
+    assert_eq!(first.network_hash, agent_config.network_config_hash());
+    let policy = Policy::from_weights(&agent_config, &first.frame).unwrap();
+    assert_eq!(policy.version(), first.version);
+    assert!(first.published_unix_ns > 0);
+    let status = learner.status(StatusRequest {}).await.unwrap().into_inner();
+    assert!(!status.finished);
+    assert_eq!(status.episodes, 0);
+
+    // Release the episodes: the budget (6) ends the run.
+    controls.episodes.send_replace(true);
+    let mut last_version = first.version;
+    while let Some(next) = weights.message().await.unwrap() {
+        assert!(next.version > last_version, "versions only grow: {} after {last_version}", next.version);
+        Policy::from_weights(&agent_config, &next.frame).unwrap();
+        last_version = next.version;
+    }
+    // The stream ended: the learner is shutting down.
+    let summary = running.wait().await.unwrap();
+    assert_eq!(summary.stop_reason, StopReason::EpisodeBudget);
+    assert!(summary.episodes >= 6);
+    assert!(summary.updates >= first.version);
+    // The last version may be cut off by the shutdown; never a version the learner did not publish.
+    assert!(last_version <= summary.weight_version);
+    let json = read_summary(run_dir);
+    assert_eq!(json["stop_reason"], "episode_budget");
+    assert_eq!(json["updates"], summary.updates);
+    assert_eq!(json["episodes"], summary.episodes);
+    assert_eq!(json["weight_version"], summary.weight_version);
+    assert!(json["mean_return_last_window"].as_f64().is_some());
+    let rows = episode_rows(run_dir);
+    assert_eq!(rows.len() as u64, summary.episodes);
+    assert_eq!(rows[0], "1,1,1,0.5,0.25,100,step_limit,0,12.5");
+    let checkpoints = list_checkpoints(&run_dir.join("checkpoints")).unwrap();
+    assert!(!checkpoints.is_empty() && checkpoints.len() <= 2, "{checkpoints:?}");
+    assert_eq!(checkpoints.last().unwrap().0, summary.updates, "the final checkpoint is the newest");
+    assert!(run_dir.join("learner-config.toml").exists());
+
+    // Second run, resumed with a larger budget; replay holds every batch back.
+    let (replay, _controls) = fake_replay::start(4).await;
+    let stop = StopHandle::new();
+    let running = learner::start(config_for_resume(replay), run_dir, true, stop.clone()).await.unwrap();
+    let mut learner = client(running.local_addr()).await;
+    let mut weights =
+        learner.subscribe_weights(WeightsRequest { actor_id: 2, have_version: 0 }).await.unwrap().into_inner();
+    let resumed = weights.message().await.unwrap().expect("the resumed weights at once");
+    assert_eq!(resumed.version, summary.updates);
+    // A subscriber that already holds the version waits for a newer one; none comes.
+    let status = learner.status(StatusRequest {}).await.unwrap().into_inner();
+    assert_eq!(
+        (status.updates, status.episodes, status.weight_version),
+        (summary.updates, summary.episodes, summary.updates)
+    );
+    stop.request();
+    assert!(weights.message().await.unwrap().is_none(), "the stream ends at shutdown");
+    let resumed_summary = running.wait().await.unwrap();
+    assert_eq!(resumed_summary.stop_reason, StopReason::Signal);
+    assert_eq!(resumed_summary.updates, summary.updates);
+    assert_eq!(resumed_summary.episodes, summary.episodes);
+    assert_eq!(resumed_summary.mean_return_last_window, summary.mean_return_last_window);
+    assert_eq!(read_summary(run_dir)["stop_reason"], "signal");
+    // The episode log was appended to, not restarted (one header).
+    assert_eq!(episode_rows(run_dir).len() as u64, summary.episodes);
+}
+
+fn config_for_resume(replay: std::net::SocketAddr) -> LearnerConfig {
+    config(replay, &["learner.episode_budget=1000"])
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn resume_without_a_checkpoint_is_an_error() {
+    let run_dir = tempfile::tempdir().unwrap();
+    let (replay, _controls) = fake_replay::start(4).await;
+    let error = learner::start(config(replay, &[]), run_dir.path(), true, StopHandle::new()).await.unwrap_err();
+    assert!(format!("{error:#}").contains("no checkpoint to resume from"), "{error:#}");
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn an_unreachable_replay_is_an_error_after_the_timeout() {
+    let run_dir = tempfile::tempdir().unwrap();
+    // A port nobody listens on: bound, then closed.
+    let closed = std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap();
+    let config = config(closed, &["learner.replay_timeout_s=0.3"]);
+    let error = learner::run(config, run_dir.path(), false, StopHandle::new()).await.unwrap_err();
+    let message = format!("{error:#}");
+    assert!(message.contains(&format!("replay at {closed}")) && message.contains("replay_timeout_s"), "{message}");
+    assert!(!run_dir.path().join("learner-summary.json").exists());
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_update_bound_stops_a_run() {
+    let run_dir = tempfile::tempdir().unwrap();
+    let (replay, controls) = fake_replay::start(4).await;
+    controls.gate.send_replace(true);
+    let config = config(replay, &["learner.updates_max=7"]);
+    let summary = learner::run(config, run_dir.path(), false, StopHandle::new()).await.unwrap();
+    assert_eq!(summary.stop_reason, StopReason::UpdatesMax);
+    assert_eq!(summary.updates, 7);
+    assert_eq!(summary.weight_version, 6);
+    assert_eq!(summary.episodes, 0);
+    assert_eq!(summary.mean_return_last_window, None);
+    let json = read_summary(run_dir.path());
+    assert_eq!(json["stop_reason"], "updates_max");
+    assert!(json["mean_return_last_window"].is_null());
+    let kept: Vec<u64> =
+        list_checkpoints(&run_dir.path().join("checkpoints")).unwrap().into_iter().map(|c| c.0).collect();
+    assert_eq!(kept, vec![5, 7]);
+}
