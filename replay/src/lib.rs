@@ -1,1 +1,203 @@
-//! Placeholder: filled in by a later issue.
+//! The replay server: transitions arrive over iceoryx2 shared memory (or the gRPC Insert stream),
+//! are validated and stored in a preallocated ring, and are served as uniform, rate-limited
+//! minibatches over the gRPC `Replay` service.
+//!
+//! - [`store`]: the [`Ring`](store::Ring), the [`RateLimiter`](store::RateLimiter) and the shared
+//!   [`ReplayStore`](store::ReplayStore).
+//! - `receive`: the iceoryx2 receive thread.
+//! - [`service`]: the tonic service.
+//! - [`serve`] / [`run`]: wires them together until the shutdown future completes.
+
+mod receive;
+pub use receive::spawn as spawn_receiver;
+pub mod service;
+pub mod store;
+
+use proto::runfile::{RunFile, RunFileError};
+use proto::sections::{ReplaySection, RunSection};
+use std::future::Future;
+use std::net::SocketAddr;
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::time::Duration;
+use store::{ReplayStore, ReplaySummary};
+
+/// Period of the one-line stats log.
+const STATS_LOG_PERIOD: Duration = Duration::from_secs(5);
+/// Longest the gRPC server may take to close its connections after shutdown.
+const SHUTDOWN_GRACE: Duration = Duration::from_secs(5);
+/// Name of the summary file written in the run directory at shutdown.
+pub const SUMMARY_FILE: &str = "replay-summary.json";
+
+/// Errors of the replay server.
+#[derive(Debug, Clone, thiserror::Error)]
+pub enum ReplayError {
+    /// A bad config.
+    #[error(transparent)]
+    Config(#[from] RunFileError),
+    /// iceoryx2 refused a node, service or port.
+    #[error("iceoryx2: {0}")]
+    Iceoryx(String),
+    /// Binding or serving gRPC failed.
+    #[error("grpc: {0}")]
+    Grpc(String),
+    /// Files or threads.
+    #[error("io: {0}")]
+    Io(String),
+}
+
+/// What the replay server needs: the `[run]` and `[replay]` sections and where to write.
+#[derive(Debug, Clone)]
+pub struct ReplayConfig {
+    /// `[run]`.
+    pub run: RunSection,
+    /// `[replay]`.
+    pub replay: ReplaySection,
+    /// Where `replay-summary.json` goes (None: not written).
+    pub run_dir: Option<PathBuf>,
+}
+
+impl ReplayConfig {
+    /// Reads and validates `[run]` and `[replay]` from a run file.
+    pub fn from_run_file(file: &RunFile, run_dir: Option<PathBuf>) -> Result<Self, RunFileError> {
+        let run: RunSection = file.section("run")?;
+        run.validate().map_err(|e| file.invalid(e))?;
+        let replay: ReplaySection = file.section("replay")?;
+        replay.validate().map_err(|e| file.invalid(e))?;
+        Ok(Self { run, replay, run_dir })
+    }
+
+    /// Loads `path` with `--set` overrides.
+    pub fn load(path: &Path, overrides: &[String], run_dir: Option<PathBuf>) -> Result<Self, RunFileError> {
+        Self::from_run_file(&RunFile::load(path, overrides)?, run_dir)
+    }
+}
+
+/// Runs the replay server on `config.run.replay_address` until `shutdown` completes.
+pub async fn run(
+    config: ReplayConfig,
+    shutdown: impl Future<Output = ()> + Send,
+) -> Result<ReplaySummary, ReplayError> {
+    let address: SocketAddr = config
+        .run
+        .replay_address
+        .parse()
+        .map_err(|e| ReplayError::Grpc(format!("run.replay_address {}: {e}", config.run.replay_address)))?;
+    let listener =
+        tokio::net::TcpListener::bind(address).await.map_err(|e| ReplayError::Grpc(format!("bind {address}: {e}")))?;
+    serve(config, listener, shutdown).await
+}
+
+/// Runs the replay server on an already bound listener until `shutdown` completes: starts the
+/// receive thread, serves gRPC, then stops both, writes the summary and returns it.
+pub async fn serve(
+    config: ReplayConfig,
+    listener: tokio::net::TcpListener,
+    shutdown: impl Future<Output = ()> + Send,
+) -> Result<ReplaySummary, ReplayError> {
+    let ReplayConfig { run, replay, run_dir } = config;
+    let local = listener.local_addr().map_err(|e| ReplayError::Grpc(e.to_string()))?;
+    // Per-actor table bound: four ids per actor slot (restarted actors take new ids).
+    let store = Arc::new(ReplayStore::new(&replay, run.seed, run.actors_max as usize * 4));
+    let receiver = receive::spawn(store.clone(), &run, &replay)?;
+    tracing::info!(
+        address = %local,
+        transitions = %proto::services::transitions_name(&run.service_prefix),
+        episodes = %proto::services::episodes_name(&run.service_prefix),
+        wake = %proto::services::wake_name(&run.service_prefix),
+        capacity = replay.capacity,
+        "replay started"
+    );
+
+    let (stop_tx, stop_rx) = tokio::sync::watch::channel(false);
+    let message_max = run.grpc_message_bytes_max as usize;
+    let grpc = proto::v1::replay_server::ReplayServer::new(service::ReplayService::new(
+        store.clone(),
+        replay.clone(),
+        stop_rx.clone(),
+    ))
+    .max_decoding_message_size(message_max)
+    .max_encoding_message_size(message_max);
+    let mut server_stop = stop_rx.clone();
+    let server = tokio::spawn(tonic::transport::Server::builder().add_service(grpc).serve_with_incoming_shutdown(
+        tonic::transport::server::TcpIncoming::from(listener),
+        async move {
+            let _ = server_stop.wait_for(|stop| *stop).await;
+        },
+    ));
+
+    let stats_store = store.clone();
+    let mut stats_stop = stop_rx.clone();
+    let stats_log = tokio::spawn(async move {
+        let mut interval = tokio::time::interval(STATS_LOG_PERIOD);
+        interval.tick().await;
+        loop {
+            tokio::select! {
+                _ = interval.tick() => log_summary(&stats_store.summary(), "replay stats"),
+                _ = stats_stop.wait_for(|stop| *stop) => break,
+            }
+        }
+    });
+
+    let mut server = server;
+    let served = tokio::select! {
+        _ = shutdown => None,
+        result = &mut server => Some(result),
+    };
+    tracing::info!("replay stopping");
+    // Order: stop the producers and receive thread, end the streams, stop the server.
+    store.shutdown();
+    let _ = stop_tx.send(true);
+    let served = match served {
+        Some(result) => result,
+        None => match tokio::time::timeout(SHUTDOWN_GRACE, &mut server).await {
+            Ok(result) => result,
+            Err(_) => {
+                tracing::warn!("gRPC server did not stop within {SHUTDOWN_GRACE:?}; aborting it");
+                server.abort();
+                Ok(Ok(()))
+            }
+        },
+    };
+    let _ = stats_log.await;
+    let joined = tokio::task::spawn_blocking(move || receiver.join()).await;
+    if !matches!(joined, Ok(Ok(()))) {
+        tracing::error!("receive thread panicked");
+    }
+    let summary = store.summary();
+    log_summary(&summary, "replay final stats");
+    if let Some(dir) = run_dir {
+        write_summary(&dir, &summary)?;
+    }
+    match served {
+        Ok(Ok(())) => Ok(summary),
+        Ok(Err(e)) => Err(ReplayError::Grpc(e.to_string())),
+        Err(e) => Err(ReplayError::Grpc(format!("server task: {e}"))),
+    }
+}
+
+fn log_summary(s: &ReplaySummary, message: &str) {
+    tracing::info!(
+        size = s.size,
+        inserts_total = s.inserts_total,
+        samples_total = s.samples_total,
+        rejected_layout_total = s.rejected_layout_total,
+        rejected_non_finite_total = s.rejected_non_finite_total,
+        episodes_total = s.episodes_total,
+        episodes_dropped_total = s.episodes_dropped_total,
+        sequence_gaps_total = s.sequence_gaps_total,
+        rate_limit_wait_s_total = format!("{:.3}", s.rate_limit_wait_s_total),
+        actors = s.actors.len(),
+        "{message}"
+    );
+}
+
+/// Writes `replay-summary.json` in `dir` (created if missing).
+pub fn write_summary(dir: &Path, summary: &ReplaySummary) -> Result<(), ReplayError> {
+    std::fs::create_dir_all(dir).map_err(|e| ReplayError::Io(format!("create {}: {e}", dir.display())))?;
+    let path = dir.join(SUMMARY_FILE);
+    let text = serde_json::to_string_pretty(summary).map_err(|e| ReplayError::Io(e.to_string()))?;
+    std::fs::write(&path, text + "\n").map_err(|e| ReplayError::Io(format!("write {}: {e}", path.display())))?;
+    tracing::info!(path = %path.display(), "summary written");
+    Ok(())
+}

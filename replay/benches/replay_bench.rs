@@ -1,0 +1,210 @@
+//! Replay throughput: prints `BENCH <name> <median>` lines.
+//!
+//! - `sample_grpc_transitions_per_s`: rows per second the Sample stream delivers to a gRPC client
+//!   on loopback (batch 256, prefetch 4; target >= 1,000,000/s).
+//! - `insert_store_direct_transitions_per_s`: the store alone (validation and copy, no transport).
+//! - `insert_iceoryx2_transitions_per_s`: records per second from an in-process iceoryx2
+//!   publisher (slices of 64, one notify per slice) into the store, end to end.
+//! - `insert_grpc_transitions_per_s`: the same records over the gRPC Insert client stream on
+//!   loopback (batches of 64).
+//! - `insert_iceoryx2_over_grpc_ratio`: the two above divided (target >= 10).
+//!
+//! Run: `cargo bench -p replay --bench replay_bench` (or `--profile dev` for a quicker build).
+
+use iceoryx2::prelude::*;
+use proto::records::{Transition, FLAG_TERMINAL};
+use proto::sections::{ReplaySection, RunSection};
+use proto::services::{self, Limits};
+use proto::v1;
+use replay::store::ReplayStore;
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+const OBS_DIM: usize = 50;
+const SLICE: usize = 64;
+const REPEATS: usize = 5;
+
+fn record(i: u64) -> Transition {
+    let mut t = Transition::zeroed();
+    t.actor_id = 0;
+    t.sequence = i;
+    t.obs_dim = OBS_DIM as u32;
+    t.flags = if i % 100 == 0 { FLAG_TERMINAL } else { 0 };
+    t.reward = (i % 13) as f32;
+    t.action = [0.1, -0.2];
+    for j in 0..OBS_DIM {
+        t.obs[j] = j as f32;
+        t.next_obs[j] = j as f32 + 0.5;
+    }
+    t
+}
+
+fn median(mut values: Vec<f64>) -> f64 {
+    values.sort_by(|a, b| a.partial_cmp(b).unwrap());
+    values[values.len() / 2]
+}
+
+fn section() -> ReplaySection {
+    ReplaySection {
+        capacity: 200_000,
+        sample_min_size: 1_000,
+        samples_per_insert: 10_000.0,
+        samples_per_insert_tolerance: 1e12,
+        rate_limit_timeout_ms: 100,
+        prefetch_max: 8,
+        subscriber_buffer: 1024,
+        slice_len_max: 1024,
+        episode_queue_max: 1_000,
+        wait_timeout_ms: 100,
+    }
+}
+
+fn run_section(prefix: &str, address: &str) -> RunSection {
+    RunSection {
+        service_prefix: prefix.into(),
+        actors_max: 4,
+        replay_address: address.into(),
+        grpc_message_bytes_max: 64 << 20,
+        seed: 1,
+        ..RunSection::default()
+    }
+}
+
+async fn connect(address: std::net::SocketAddr) -> v1::replay_client::ReplayClient<tonic::transport::Channel> {
+    for _ in 0..100 {
+        if let Ok(c) = v1::replay_client::ReplayClient::connect(format!("http://{address}")).await {
+            return c.max_decoding_message_size(64 << 20).max_encoding_message_size(64 << 20);
+        }
+        tokio::time::sleep(Duration::from_millis(50)).await;
+    }
+    panic!("no server at {address}");
+}
+
+fn grpc_batches(records: &[Transition]) -> Vec<v1::TransitionBatch> {
+    records
+        .chunks(SLICE)
+        .map(|c| {
+            let mut bytes = Vec::with_capacity(c.len() * proto::records::RECORD_SIZE_BYTES);
+            for r in c {
+                bytes.extend_from_slice(r.as_bytes());
+            }
+            v1::TransitionBatch { count: c.len() as u32, records: bytes.into() }
+        })
+        .collect()
+}
+
+/// (a) Sample stream throughput, and the gRPC half of (b).
+async fn grpc_benches(records: &[Transition]) -> (f64, f64) {
+    let prefix = format!("replay-bench-{}-grpc", std::process::id());
+    let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
+    let address = listener.local_addr().unwrap();
+    let config =
+        replay::ReplayConfig { run: run_section(&prefix, &address.to_string()), replay: section(), run_dir: None };
+    let (stop, stopped) = tokio::sync::oneshot::channel::<()>();
+    let server = tokio::spawn(replay::serve(config, listener, async move {
+        let _ = stopped.await;
+    }));
+    let mut client = connect(address).await;
+
+    // gRPC Insert: all records, batches of 64, one client stream per repeat.
+    let batches = grpc_batches(records);
+    let mut insert_rates = Vec::new();
+    for _ in 0..REPEATS {
+        let batches = batches.clone();
+        let start = Instant::now();
+        let ack = client.insert(tokio_stream::iter(batches)).await.unwrap().into_inner();
+        let elapsed = start.elapsed().as_secs_f64();
+        assert_eq!(ack.accepted as usize, records.len());
+        insert_rates.push(records.len() as f64 / elapsed);
+    }
+
+    // Sample: batch 256, prefetch 4; rows per second over 1 s windows.
+    let batch_size = 256u32;
+    let mut stream = client.sample(v1::SampleRequest { batch_size, prefetch: 4 }).await.unwrap().into_inner();
+    let mut sample_rates = Vec::new();
+    for _ in 0..REPEATS {
+        let start = Instant::now();
+        let mut rows = 0u64;
+        while start.elapsed() < Duration::from_secs(1) {
+            let batch = stream.message().await.unwrap().unwrap();
+            rows += batch.count as u64;
+        }
+        sample_rates.push(rows as f64 / start.elapsed().as_secs_f64());
+    }
+    drop(stream);
+    let _ = stop.send(());
+    server.await.unwrap().unwrap();
+    (median(sample_rates), median(insert_rates))
+}
+
+/// The iceoryx2 half of (b): publisher -> receive thread -> store, end to end. The publisher
+/// keeps at most half a subscriber buffer of slices in flight, so nothing is overwritten.
+fn iceoryx2_insert(records: &[Transition]) -> f64 {
+    let prefix = format!("replay-bench-{}-iox", std::process::id());
+    let replay = section();
+    let run = run_section(&prefix, "127.0.0.1:1");
+    let store = Arc::new(ReplayStore::new(&replay, 1, 16));
+    let receiver = replay::spawn_receiver(store.clone(), &run, &replay).unwrap();
+    let node = NodeBuilder::new().signal_handling_mode(SignalHandlingMode::Disabled).create::<ipc::Service>().unwrap();
+    let limits = Limits { actors_max: run.actors_max as usize, subscriber_buffer: replay.subscriber_buffer as usize };
+    let publisher = services::transitions(&node, &prefix, limits)
+        .unwrap()
+        .publisher_builder()
+        .initial_max_slice_len(SLICE)
+        .max_loaned_samples(4)
+        .create()
+        .unwrap();
+    let notifier = services::wake(&node, &prefix, limits).unwrap().notifier_builder().create().unwrap();
+    // Let the connection settle.
+    std::thread::sleep(Duration::from_millis(100));
+    let in_flight_max = (replay.subscriber_buffer as u64 / 2) * SLICE as u64;
+    let mut rates = Vec::new();
+    for _ in 0..REPEATS {
+        let base = store.inserts_total();
+        let start = Instant::now();
+        let mut sent = 0u64;
+        for slice in records.chunks(SLICE) {
+            while sent - (store.inserts_total() - base) > in_flight_max {
+                std::thread::yield_now();
+            }
+            let sample = publisher.loan_slice_uninit(slice.len()).unwrap();
+            sample.write_from_slice(slice).send().unwrap();
+            notifier.notify().unwrap();
+            sent += slice.len() as u64;
+        }
+        while store.inserts_total() - base < sent {
+            std::thread::yield_now();
+        }
+        rates.push(sent as f64 / start.elapsed().as_secs_f64());
+    }
+    store.shutdown();
+    receiver.join().unwrap();
+    median(rates)
+}
+
+/// The store alone: validate + copy slices of 64 under the lock, no transport.
+fn store_insert(records: &[Transition]) -> f64 {
+    let store = ReplayStore::new(&section(), 1, 16);
+    let mut rates = Vec::new();
+    for _ in 0..REPEATS {
+        let start = Instant::now();
+        for slice in records.chunks(SLICE) {
+            store.insert(slice);
+        }
+        rates.push(records.len() as f64 / start.elapsed().as_secs_f64());
+    }
+    median(rates)
+}
+
+fn main() {
+    let records: Vec<Transition> = (0..200_000u64).map(record).collect();
+    let direct = store_insert(&records);
+    println!("BENCH insert_store_direct_transitions_per_s {direct:.0}");
+    let iceoryx2 = iceoryx2_insert(&records);
+    let runtime = tokio::runtime::Builder::new_multi_thread().enable_all().build().unwrap();
+    let (sample, grpc_insert) = runtime.block_on(grpc_benches(&records));
+    println!("BENCH sample_grpc_transitions_per_s {sample:.0}");
+    println!("BENCH insert_iceoryx2_transitions_per_s {iceoryx2:.0}");
+    println!("BENCH insert_grpc_transitions_per_s {grpc_insert:.0}");
+    println!("BENCH insert_iceoryx2_over_grpc_ratio {:.1}", iceoryx2 / grpc_insert);
+}

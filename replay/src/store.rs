@@ -1,0 +1,585 @@
+//! Storage and sampling: the preallocated [`Ring`], the sample-to-insert [`RateLimiter`], and the
+//! [`ReplayStore`] that the receive thread inserts into and the gRPC samplers draw from.
+
+use proto::records::{end_reason_name, EpisodeSummary, RecordError, Transition, ACTION_DIM};
+use proto::sections::ReplaySection;
+use proto::v1;
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use std::collections::{HashMap, VecDeque};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::{Condvar, Mutex, MutexGuard};
+use std::time::{Duration, Instant};
+
+/// A fixed-capacity ring: allocated once, never longer than its capacity, the oldest item
+/// overwritten first.
+#[derive(Debug)]
+pub struct Ring<T> {
+    items: Vec<T>,
+    capacity: usize,
+    /// Where the next item goes once the ring is full (the oldest item).
+    next: usize,
+}
+
+impl<T: Copy> Ring<T> {
+    /// A ring of `capacity` items (bound: `replay.capacity`), its storage reserved up front.
+    pub fn with_capacity(capacity: usize) -> Self {
+        assert!(capacity > 0, "ring capacity must be positive");
+        Self { items: Vec::with_capacity(capacity), capacity, next: 0 }
+    }
+
+    /// Items held (never more than the capacity).
+    pub fn len(&self) -> usize {
+        self.items.len()
+    }
+
+    /// Whether the ring holds nothing.
+    pub fn is_empty(&self) -> bool {
+        self.items.is_empty()
+    }
+
+    /// The capacity it was made with.
+    pub fn capacity(&self) -> usize {
+        self.capacity
+    }
+
+    /// Appends one item, overwriting the oldest when full.
+    pub fn push(&mut self, item: T) {
+        if self.items.len() < self.capacity {
+            self.items.push(item);
+        } else {
+            self.items[self.next] = item;
+        }
+        self.next = (self.next + 1) % self.capacity;
+        debug_assert!(self.items.len() <= self.capacity);
+    }
+
+    /// Appends a slice in order (as many `push`es, with bulk copies).
+    pub fn extend_from_slice(&mut self, mut items: &[T]) {
+        while !items.is_empty() {
+            if self.items.len() < self.capacity {
+                let take = items.len().min(self.capacity - self.items.len());
+                self.items.extend_from_slice(&items[..take]);
+                self.next = (self.next + take) % self.capacity;
+                items = &items[take..];
+            } else {
+                let take = items.len().min(self.capacity - self.next);
+                self.items[self.next..self.next + take].copy_from_slice(&items[..take]);
+                self.next = (self.next + take) % self.capacity;
+                items = &items[take..];
+            }
+        }
+        assert!(self.items.len() <= self.capacity);
+    }
+
+    /// The item in storage slot `index` (< `len`); slots are in no time order once full.
+    pub fn get(&self, index: usize) -> &T {
+        &self.items[index]
+    }
+
+    /// Items from the oldest to the newest.
+    pub fn iter_oldest_first(&self) -> impl Iterator<Item = &T> {
+        let split = if self.items.len() < self.capacity { 0 } else { self.next };
+        self.items[split..].iter().chain(self.items[..split].iter())
+    }
+}
+
+/// Reverb's SampleToInsertRatio: a batch of `n` may be drawn once replay holds `min_size` items
+/// and `samples_total + n <= inserts_total * samples_per_insert + tolerance`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct RateLimiter {
+    /// Target samples per insert.
+    pub samples_per_insert: f64,
+    /// Allowed lead of sampling over the target, samples.
+    pub tolerance: f64,
+    /// Size below which nothing is sampled.
+    pub min_size: u64,
+}
+
+impl RateLimiter {
+    /// From the `[replay]` section.
+    pub fn from_section(replay: &ReplaySection) -> Self {
+        Self {
+            samples_per_insert: replay.samples_per_insert,
+            tolerance: replay.samples_per_insert_tolerance,
+            min_size: replay.sample_min_size,
+        }
+    }
+
+    /// Whether a batch of `n` may be drawn now.
+    pub fn allows(&self, size: u64, inserts_total: u64, samples_total: u64, n: u64) -> bool {
+        size >= self.min_size
+            && size > 0
+            && (samples_total + n) as f64 <= inserts_total as f64 * self.samples_per_insert + self.tolerance
+    }
+}
+
+/// How a bounded wait of the sampler ended.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum WaitOutcome {
+    /// The rate limiter allows the batch now.
+    Ready,
+    /// The timeout passed first.
+    TimedOut,
+    /// The store is shutting down.
+    Shutdown,
+}
+
+/// What one bounded sampling attempt gave.
+#[derive(Debug)]
+pub enum SampleOutcome {
+    /// A full batch (with the episodes that arrived since the previous one).
+    Batch(Box<v1::SampleBatch>),
+    /// The rate limiter or the min size held the sampler for the whole timeout.
+    TimedOut,
+    /// The store is shutting down.
+    Shutdown,
+}
+
+/// What one insert call accepted and refused.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct InsertCount {
+    /// Records stored.
+    pub accepted: u64,
+    /// Records refused for their layout version.
+    pub rejected_layout: u64,
+    /// Records refused for their values (non-finite, flags, obs_dim).
+    pub rejected_other: u64,
+}
+
+/// What replay tracks per actor id.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, serde::Serialize)]
+pub struct ActorTrack {
+    /// The actor id.
+    pub actor_id: u32,
+    /// Transitions accepted from it.
+    pub transitions: u64,
+    /// Highest policy version that acted.
+    pub max_policy_version: u64,
+    /// Sequence number of the last record received.
+    pub last_sequence: u64,
+    /// Records whose sequence was not the previous one plus one.
+    pub sequence_gaps: u64,
+}
+
+/// The counters of the final summary (`replay-summary.json`).
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct ReplaySummary {
+    pub size: u64,
+    pub capacity: u64,
+    pub inserts_total: u64,
+    pub rejected_layout_total: u64,
+    pub rejected_non_finite_total: u64,
+    pub rejected_obs_dim_total: u64,
+    pub samples_total: u64,
+    pub batches_total: u64,
+    pub rate_limit_wait_s_total: f64,
+    pub episodes_total: u64,
+    pub episodes_rejected_total: u64,
+    pub episodes_dropped_total: u64,
+    pub sequence_gaps_total: u64,
+    pub actors_untracked_total: u64,
+    pub obs_dim: u32,
+    pub actors: Vec<ActorTrack>,
+}
+
+struct State {
+    ring: Ring<Transition>,
+    rng: ChaCha8Rng,
+    inserts_total: u64,
+    samples_total: u64,
+    batches_total: u64,
+    rejected_layout_total: u64,
+    rejected_non_finite_total: u64,
+    rejected_obs_dim_total: u64,
+    rate_limit_wait_s_total: f64,
+    /// Every stored record has this obs_dim (fixed by the first accepted record), so every batch
+    /// shares it.
+    obs_dim: Option<u32>,
+    /// Bound: `replay.episode_queue_max`; the oldest is dropped when full.
+    episodes: VecDeque<v1::EpisodeSummary>,
+    episodes_total: u64,
+    episodes_rejected_total: u64,
+    episodes_dropped_total: u64,
+    /// Bound: `actors_tracked_max` ids; records of further ids count in `actors_untracked_total`.
+    actors: HashMap<u32, ActorTrack>,
+    actors_untracked_total: u64,
+    sequence_gaps_total: u64,
+}
+
+/// The replay memory shared by the receive thread, the gRPC insert path and the samplers.
+pub struct ReplayStore {
+    state: Mutex<State>,
+    /// Signalled by every insert and by shutdown; samplers wait on it in bounded waits.
+    inserted: Condvar,
+    shutdown: AtomicBool,
+    /// Mirror of `State::inserts_total`, readable without the lock.
+    inserts_total: AtomicU64,
+    limiter: RateLimiter,
+    episode_queue_max: usize,
+    actors_tracked_max: usize,
+}
+
+/// Largest `SampleRequest::batch_size`, rows.
+pub const BATCH_SIZE_MAX: u32 = 65_536;
+
+fn extend_f32_le(out: &mut Vec<u8>, values: &[f32]) {
+    #[cfg(target_endian = "little")]
+    {
+        // SAFETY: f32 has no padding and any alignment works for u8; on a little-endian host its
+        // in-memory bytes are the little-endian encoding.
+        let bytes = unsafe { std::slice::from_raw_parts(values.as_ptr() as *const u8, std::mem::size_of_val(values)) };
+        out.extend_from_slice(bytes);
+    }
+    #[cfg(not(target_endian = "little"))]
+    for v in values {
+        out.extend_from_slice(&v.to_le_bytes());
+    }
+}
+
+/// The gRPC form of an episode summary.
+pub fn episode_to_proto(e: &EpisodeSummary) -> v1::EpisodeSummary {
+    v1::EpisodeSummary {
+        actor_id: e.actor_id,
+        env_id: e.env_id,
+        episode_id: e.episode_id,
+        episode_return: e.episode_return,
+        coverage: e.coverage,
+        steps: e.steps,
+        end_reason: end_reason_name(e.end_reason).to_string(),
+        policy_version: e.policy_version,
+        distance_m: e.distance_m,
+    }
+}
+
+impl ReplayStore {
+    /// An empty store sized from `[replay]`; the sampling stream is seeded with `seed`.
+    /// `actors_tracked_max` bounds the per-actor table.
+    pub fn new(replay: &ReplaySection, seed: u64, actors_tracked_max: usize) -> Self {
+        let state = State {
+            ring: Ring::with_capacity(replay.capacity as usize),
+            rng: ChaCha8Rng::seed_from_u64(seed),
+            inserts_total: 0,
+            samples_total: 0,
+            batches_total: 0,
+            rejected_layout_total: 0,
+            rejected_non_finite_total: 0,
+            rejected_obs_dim_total: 0,
+            rate_limit_wait_s_total: 0.0,
+            obs_dim: None,
+            episodes: VecDeque::with_capacity(replay.episode_queue_max as usize),
+            episodes_total: 0,
+            episodes_rejected_total: 0,
+            episodes_dropped_total: 0,
+            actors: HashMap::with_capacity(actors_tracked_max),
+            actors_untracked_total: 0,
+            sequence_gaps_total: 0,
+        };
+        Self {
+            state: Mutex::new(state),
+            inserted: Condvar::new(),
+            shutdown: AtomicBool::new(false),
+            inserts_total: AtomicU64::new(0),
+            limiter: RateLimiter::from_section(replay),
+            episode_queue_max: replay.episode_queue_max as usize,
+            actors_tracked_max: actors_tracked_max.max(1),
+        }
+    }
+
+    fn lock(&self) -> MutexGuard<'_, State> {
+        // A panic while holding the lock leaves plain counters behind: keep serving them.
+        self.state.lock().unwrap_or_else(|e| e.into_inner())
+    }
+
+    /// Asks every waiter to stop; later waits return [`WaitOutcome::Shutdown`] at once.
+    pub fn shutdown(&self) {
+        self.shutdown.store(true, Ordering::SeqCst);
+        let _guard = self.lock();
+        self.inserted.notify_all();
+    }
+
+    /// Whether [`shutdown`](Self::shutdown) was called.
+    pub fn is_shutdown(&self) -> bool {
+        self.shutdown.load(Ordering::SeqCst)
+    }
+
+    /// The rate limiter in force.
+    pub fn limiter(&self) -> RateLimiter {
+        self.limiter
+    }
+
+    /// Validates and stores a slice of records (all under one lock). Never blocks on samplers
+    /// beyond their short critical sections. Bad records are counted and dropped.
+    pub fn insert(&self, records: &[Transition]) -> InsertCount {
+        if records.is_empty() {
+            return InsertCount::default();
+        }
+        // Validate outside the lock.
+        let mut verdicts_ok = true;
+        for record in records {
+            if record.validate().is_err() {
+                verdicts_ok = false;
+                break;
+            }
+        }
+        let mut count = InsertCount::default();
+        let mut state = self.lock();
+        let state = &mut *state;
+        if verdicts_ok {
+            let dim = *state.obs_dim.get_or_insert(records.first().map_or(0, |r| r.obs_dim));
+            if records.iter().all(|r| r.obs_dim == dim) {
+                for record in records {
+                    self.track(state, record);
+                }
+                state.ring.extend_from_slice(records);
+                count.accepted = records.len() as u64;
+            } else {
+                for record in records {
+                    self.insert_one(state, record, Ok(()), &mut count);
+                }
+            }
+        } else {
+            for record in records {
+                self.insert_one(state, record, record.validate(), &mut count);
+            }
+        }
+        state.inserts_total += count.accepted;
+        self.inserts_total.store(state.inserts_total, Ordering::Release);
+        state.rejected_layout_total += count.rejected_layout;
+        state.rejected_non_finite_total += count.rejected_other;
+        if count.accepted > 0 {
+            self.inserted.notify_all();
+        }
+        count
+    }
+
+    fn insert_one(
+        &self,
+        state: &mut State,
+        record: &Transition,
+        verdict: Result<(), RecordError>,
+        count: &mut InsertCount,
+    ) {
+        match verdict {
+            Err(e) if e.is_layout() => count.rejected_layout += 1,
+            Err(_) => count.rejected_other += 1,
+            Ok(()) => {
+                let dim = *state.obs_dim.get_or_insert(record.obs_dim);
+                if record.obs_dim != dim {
+                    count.rejected_other += 1;
+                    state.rejected_obs_dim_total += 1;
+                    return;
+                }
+                self.track(state, record);
+                state.ring.push(*record);
+                count.accepted += 1;
+            }
+        }
+    }
+
+    fn track(&self, state: &mut State, record: &Transition) {
+        let tracked = state.actors.len();
+        match state.actors.get_mut(&record.actor_id) {
+            Some(actor) => {
+                if record.sequence != actor.last_sequence.wrapping_add(1) {
+                    actor.sequence_gaps += 1;
+                    state.sequence_gaps_total += 1;
+                }
+                actor.transitions += 1;
+                actor.max_policy_version = actor.max_policy_version.max(record.policy_version);
+                actor.last_sequence = record.sequence;
+            }
+            None if tracked < self.actors_tracked_max => {
+                if record.sequence != 0 {
+                    // Joined late or restarted: the first record seen is not sequence 0.
+                    state.sequence_gaps_total += 1;
+                }
+                state.actors.insert(
+                    record.actor_id,
+                    ActorTrack {
+                        actor_id: record.actor_id,
+                        transitions: 1,
+                        max_policy_version: record.policy_version,
+                        last_sequence: record.sequence,
+                        sequence_gaps: u64::from(record.sequence != 0),
+                    },
+                );
+            }
+            None => state.actors_untracked_total += 1,
+        }
+    }
+
+    /// Validates and queues one episode summary (the oldest is dropped when the queue is full).
+    /// Returns whether it was accepted.
+    pub fn insert_episode(&self, episode: &EpisodeSummary) -> bool {
+        let valid = episode.validate().is_ok();
+        let proto_episode = valid.then(|| episode_to_proto(episode));
+        let mut state = self.lock();
+        let Some(proto_episode) = proto_episode else {
+            state.episodes_rejected_total += 1;
+            return false;
+        };
+        if state.episodes.len() >= self.episode_queue_max {
+            state.episodes.pop_front();
+            state.episodes_dropped_total += 1;
+        }
+        state.episodes.push_back(proto_episode);
+        state.episodes_total += 1;
+        true
+    }
+
+    /// Takes every queued episode summary.
+    pub fn take_episodes(&self) -> Vec<v1::EpisodeSummary> {
+        self.lock().episodes.drain(..).collect()
+    }
+
+    /// Records accepted so far (read without the lock).
+    pub fn inserts_total(&self) -> u64 {
+        self.inserts_total.load(Ordering::Acquire)
+    }
+
+    /// Transitions held.
+    pub fn len(&self) -> usize {
+        self.lock().ring.len()
+    }
+
+    /// Whether nothing is held.
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+
+    /// Waits (at most `timeout`, in waits on the insert signal) until a batch of `n` is allowed.
+    /// The time waited counts in `rate_limit_wait_s_total`.
+    pub fn wait_until_allowed(&self, n: u64, timeout: Duration) -> WaitOutcome {
+        let (_state, outcome) = self.wait_allowed(self.lock(), n, timeout);
+        outcome
+    }
+
+    fn wait_allowed<'a>(
+        &'a self,
+        mut state: MutexGuard<'a, State>,
+        n: u64,
+        timeout: Duration,
+    ) -> (MutexGuard<'a, State>, WaitOutcome) {
+        let start = Instant::now();
+        let deadline = start + timeout;
+        let mut waited = false;
+        let outcome = loop {
+            if self.is_shutdown() {
+                break WaitOutcome::Shutdown;
+            }
+            if self.limiter.allows(state.ring.len() as u64, state.inserts_total, state.samples_total, n) {
+                break WaitOutcome::Ready;
+            }
+            let now = Instant::now();
+            if now >= deadline {
+                break WaitOutcome::TimedOut;
+            }
+            waited = true;
+            state = self.inserted.wait_timeout(state, deadline - now).unwrap_or_else(|e| e.into_inner()).0;
+        };
+        if waited {
+            state.rate_limit_wait_s_total += start.elapsed().as_secs_f64();
+        }
+        (state, outcome)
+    }
+
+    /// Draws a uniform batch of `n` (with replacement) once the rate limiter allows it, waiting
+    /// at most `timeout`. The batch carries the episode summaries queued since the last batch.
+    pub fn sample(&self, n: u32, timeout: Duration) -> SampleOutcome {
+        assert!(n > 0 && n <= BATCH_SIZE_MAX);
+        let (mut state, outcome) = self.wait_allowed(self.lock(), n as u64, timeout);
+        match outcome {
+            WaitOutcome::Shutdown => return SampleOutcome::Shutdown,
+            WaitOutcome::TimedOut => return SampleOutcome::TimedOut,
+            WaitOutcome::Ready => {}
+        }
+        let state = &mut *state;
+        let rows = n as usize;
+        let dim = state.obs_dim.expect("a non-empty ring has an obs_dim") as usize;
+        let len = state.ring.len();
+        let mut obs = Vec::with_capacity(rows * dim * 4);
+        let mut next_obs = Vec::with_capacity(rows * dim * 4);
+        let mut action = Vec::with_capacity(rows * ACTION_DIM * 4);
+        let mut reward = Vec::with_capacity(rows * 4);
+        let mut terminal = Vec::with_capacity(rows);
+        let mut policy_version = Vec::with_capacity(rows);
+        for _ in 0..rows {
+            let record = state.ring.get(state.rng.random_range(0..len));
+            debug_assert_eq!(record.obs_dim as usize, dim);
+            extend_f32_le(&mut obs, &record.obs[..dim]);
+            extend_f32_le(&mut next_obs, &record.next_obs[..dim]);
+            extend_f32_le(&mut action, &record.action);
+            extend_f32_le(&mut reward, std::slice::from_ref(&record.reward));
+            terminal.push(u8::from(record.is_terminal()));
+            policy_version.push(record.policy_version);
+        }
+        state.samples_total += n as u64;
+        state.batches_total += 1;
+        SampleOutcome::Batch(Box::new(v1::SampleBatch {
+            count: n,
+            obs_dim: dim as u32,
+            action_dim: ACTION_DIM as u32,
+            obs: obs.into(),
+            action: action.into(),
+            reward: reward.into(),
+            next_obs: next_obs.into(),
+            terminal: terminal.into(),
+            policy_version,
+            episodes: state.episodes.drain(..).collect(),
+            inserts_total: state.inserts_total,
+        }))
+    }
+
+    /// The counters as the `Stats` RPC answers them.
+    pub fn stats(&self) -> v1::ReplayStats {
+        let state = self.lock();
+        let mut actors: Vec<v1::ActorSeen> = state
+            .actors
+            .values()
+            .map(|a| v1::ActorSeen {
+                actor_id: a.actor_id,
+                transitions: a.transitions,
+                max_policy_version: a.max_policy_version,
+                last_sequence: a.last_sequence,
+            })
+            .collect();
+        actors.sort_by_key(|a| a.actor_id);
+        v1::ReplayStats {
+            size: state.ring.len() as u64,
+            capacity: state.ring.capacity() as u64,
+            inserts_total: state.inserts_total,
+            rejected_non_finite_total: state.rejected_non_finite_total,
+            rejected_layout_total: state.rejected_layout_total,
+            samples_total: state.samples_total,
+            rate_limit_wait_s_total: state.rate_limit_wait_s_total,
+            episodes_total: state.episodes_total,
+            actors,
+        }
+    }
+
+    /// Every counter, for `replay-summary.json` and the logs.
+    pub fn summary(&self) -> ReplaySummary {
+        let state = self.lock();
+        let mut actors: Vec<ActorTrack> = state.actors.values().copied().collect();
+        actors.sort_by_key(|a| a.actor_id);
+        ReplaySummary {
+            size: state.ring.len() as u64,
+            capacity: state.ring.capacity() as u64,
+            inserts_total: state.inserts_total,
+            rejected_layout_total: state.rejected_layout_total,
+            rejected_non_finite_total: state.rejected_non_finite_total,
+            rejected_obs_dim_total: state.rejected_obs_dim_total,
+            samples_total: state.samples_total,
+            batches_total: state.batches_total,
+            rate_limit_wait_s_total: state.rate_limit_wait_s_total,
+            episodes_total: state.episodes_total,
+            episodes_rejected_total: state.episodes_rejected_total,
+            episodes_dropped_total: state.episodes_dropped_total,
+            sequence_gaps_total: state.sequence_gaps_total,
+            actors_untracked_total: state.actors_untracked_total,
+            obs_dim: state.obs_dim.unwrap_or(0),
+            actors,
+        }
+    }
+}
