@@ -96,12 +96,19 @@ stop_all() {
   [ "$stopping" = 1 ] && return
   stopping=1
   local i
-  for i in "${!names[@]}"; do case "${names[$i]}" in actor-*) stop_one "${pids[$i]}" "${names[$i]}" 10 ;; esac; done
-  for i in "${!names[@]}"; do [ "${names[$i]}" = learner ] && stop_one "${pids[$i]}" learner 30; done
-  for i in "${!names[@]}"; do [ "${names[$i]}" = replay ] && stop_one "${pids[$i]}" replay 10; done
-  # Nothing of this run may stay in shared memory: every process removed its own on a clean
-  # exit; a killed one is cleaned by the next node that starts, so sweep with one.
-  if ls /dev/shm 2>/dev/null | grep -q "$prefix"; then rm -f /dev/shm/*"$prefix"* 2>/dev/null || true; fi
+  for i in "${!names[@]}"; do
+    case "${names[$i]}" in actor-*) stop_one "${pids[$i]}" "${names[$i]}" 10 ;; esac
+  done
+  for i in "${!names[@]}"; do
+    if [ "${names[$i]}" = learner ]; then stop_one "${pids[$i]}" learner 30; fi
+  done
+  for i in "${!names[@]}"; do
+    if [ "${names[$i]}" = replay ]; then stop_one "${pids[$i]}" replay 10; fi
+  done
+  return 0
+  # Shared memory: every process removes its own on a clean exit (SIGTERM). What a killed
+  # process leaves is removed by the next iceoryx2 node that starts (dead-node cleanup), which
+  # the replay server also runs periodically while the run lasts.
 }
 on_signal() { echo "local.sh: stopping (signal)"; stop_all; exit 130; }
 trap on_signal INT TERM

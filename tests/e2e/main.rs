@@ -1,0 +1,9 @@
+//! End-to-end: the real processes, started by `deploy/local.sh`, on a tiny config.
+//!
+//! Each test has its own run directory, its own loopback ports and (via local.sh) its own
+//! iceoryx2 service prefix, so tests can run in parallel; every process is stopped, also when a
+//! check fails (the `Run` guard kills what is left).
+
+mod harness;
+mod faults;
+mod system;

@@ -1,0 +1,131 @@
+//! The whole system on a tiny config: transitions reach replay, the learner updates, actors get
+//! weights and stamp them on their transitions, episode summaries reach the learner, the
+//! episode budget ends the run, and local.sh exits 0 leaving no process and no shared memory.
+
+use super::harness::*;
+use std::io::Read;
+
+/// The tiny run: short episodes, a small budget, small replay, frequent broadcasts.
+fn tiny_sets(replay_port: u16, learner_port: u16) -> Vec<String> {
+    [
+        format!("run.replay_address=\"127.0.0.1:{replay_port}\""),
+        format!("run.learner_address=\"127.0.0.1:{learner_port}\""),
+        "episode.max_steps=30".into(),
+        "actor.envs=2".into(),
+        "actor.random_steps=50".into(),
+        // Slow actors down so that weights arrive well before the episode budget is spent.
+        "actor.tick_sleep_ms=5".into(),
+        "replay.capacity=20000".into(),
+        "replay.sample_min_size=100".into(),
+        "learner.episode_budget=200".into(),
+        "learner.broadcast_every_updates=5".into(),
+        "learner.checkpoint_every_updates=100".into(),
+        "learner.progress_period_s=1.0".into(),
+    ]
+    .into_iter()
+    .collect()
+}
+
+#[test]
+fn a_tiny_run_trains_end_to_end_and_leaves_nothing_behind() {
+    let dir = run_dir("tiny");
+    let shm_before = shm_files();
+    let (replay_port, learner_port) = (free_port(), free_port());
+    let mut run = local_sh(&dir, 2, &tiny_sets(replay_port, learner_port), &[]);
+    let status = run.child.wait().expect("local.sh ends");
+    let mut stdout = String::new();
+    run.child.stdout.take().unwrap().read_to_string(&mut stdout).unwrap();
+    let mut stderr = String::new();
+    run.child.stderr.take().unwrap().read_to_string(&mut stderr).unwrap();
+    let logs = |name: &str| std::fs::read_to_string(dir.join("logs").join(name)).unwrap_or_default();
+    assert!(
+        status.success(),
+        "local.sh failed: {status}\n{stdout}\n{stderr}\nlearner log:\n{}\nreplay log:\n{}",
+        logs("learner.log"),
+        logs("replay.log")
+    );
+
+    // No process and no shared memory of the run is left.
+    let pids = pids_from(&stdout);
+    assert_eq!(pids.len(), 4, "replay, learner, 2 actors in: {stdout}");
+    for pid in pids {
+        assert!(!alive(pid), "process {pid} still running");
+    }
+    let leftover: Vec<String> = shm_files().into_iter().filter(|f| !shm_before.contains(f)).collect();
+    assert!(leftover.is_empty(), "shared memory left behind: {leftover:?}");
+
+    // The learner updated, and the episode budget ended the run.
+    let learner = json(&dir.join("learner-summary.json"));
+    assert_eq!(learner["stop_reason"], "episode_budget", "{learner}");
+    assert!(learner["updates"].as_u64().unwrap() > 0, "{learner}");
+    assert!(learner["episodes"].as_u64().unwrap() >= 200, "{learner}");
+    let episodes = std::fs::read_to_string(dir.join("episodes.csv")).unwrap();
+    assert!(episodes.lines().count() > 200, "episodes.csv has a header and at least 200 episodes");
+    assert!(std::fs::read_dir(dir.join("checkpoints")).unwrap().count() >= 1, "a final checkpoint");
+
+    // Transitions reached replay, and carried policy versions > 0 from the learner's weights.
+    let replay = json(&dir.join("replay-summary.json"));
+    assert!(replay["inserts_total"].as_u64().unwrap() > 100, "{replay}");
+    let actors = replay["actors"].as_array().unwrap();
+    assert_eq!(actors.len(), 2, "{replay}");
+    for a in actors {
+        assert!(a["max_policy_version"].as_u64().unwrap() > 0, "actor never acted with learner weights: {replay}");
+    }
+    for id in 0..2 {
+        let actor = json(&dir.join(format!("actor-{id}-summary.json")));
+        assert!(actor["weights_received"].as_u64().unwrap() > 0, "{actor}");
+        assert!(actor["max_published_policy_version"].as_u64().unwrap() > 0, "{actor}");
+        assert_eq!(actor["weights_rejected"], 0, "{actor}");
+    }
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+#[test]
+fn a_bad_config_fails_the_start_with_the_processes_error() {
+    for (name, bad, needle) in [
+        ("bound", "replay.capacity=5", "replay.capacity"),
+        ("unknown-field", "replay.capacityy=5", "unknown field `capacityy`"),
+    ] {
+        let dir = run_dir(&format!("bad-config-{name}"));
+        let (replay_port, learner_port) = (free_port(), free_port());
+        let mut sets = tiny_sets(replay_port, learner_port);
+        sets.push(bad.into());
+        let mut run = local_sh(&dir, 1, &sets, &[]);
+        let status = run.child.wait().unwrap();
+        let mut stderr = String::new();
+        run.child.stderr.take().unwrap().read_to_string(&mut stderr).unwrap();
+        assert!(!status.success(), "{name}: a bad config must fail the start");
+        assert!(stderr.contains("replay failed to start"), "{name}: {stderr}");
+        assert!(stderr.contains(needle), "{name}: the process's error names the field: {stderr}");
+        std::fs::remove_dir_all(&dir).ok();
+    }
+}
+
+#[test]
+fn an_actor_refuses_weights_of_another_shape_and_keeps_acting() {
+    let dir = run_dir("wrong-shape");
+    let prefix = format!("e2e-shape-{}", std::process::id());
+    let (replay_port, learner_port) = (free_port(), free_port());
+    let mut sets = tiny_sets(replay_port, learner_port);
+    sets.push("learner.episode_budget=100000000".into());
+    let _replay = Process::start("replay", "replay", &dir, &prefix, &sets, &[]);
+    wait_for(60, "replay to answer", || replay_stats(replay_port));
+    // The learner trains 40-unit networks; the actor expects the paper's 50.
+    let mut learner_sets = sets.clone();
+    learner_sets.push("agent.actor_hidden_sizes=[40, 40]".into());
+    let _learner = Process::start("learner", "learner", &dir, &prefix, &learner_sets, &[]);
+    let mut actor = Process::start("actor-0", "actor", &dir, &prefix, &sets, &["--actor-id", "0"]);
+    wait_for(120, "weights to be broadcast", || (learner_status(learner_port)?.weight_version > 0).then_some(()));
+    let seen = wait_for(60, "the actor to go on publishing", || {
+        let s = replay_stats(replay_port)?;
+        let a = s.actors.iter().find(|a| a.actor_id == 0)?.clone();
+        (a.transitions > 500).then_some(a)
+    });
+    assert_eq!(seen.max_policy_version, 0, "no transition may carry the refused weights' version");
+    assert!(actor.terminate(), "the actor exits 0 on SIGTERM");
+    let summary = json(&dir.join("actor-0-summary.json"));
+    assert!(summary["weights_received"].as_u64().unwrap() > 0, "{summary}");
+    assert_eq!(summary["weights_received"], summary["weights_rejected"], "every frame refused: {summary}");
+    assert_eq!(summary["policy_version"], 0, "{summary}");
+    std::fs::remove_dir_all(&dir).ok();
+}
