@@ -147,7 +147,9 @@ impl Transition {
         let mut record = Self::zeroed();
         // SAFETY: every bit pattern is a valid `Transition` (plain integers and floats), and the
         // lengths match.
-        unsafe { std::ptr::copy_nonoverlapping(bytes.as_ptr(), &mut record as *mut Self as *mut u8, RECORD_SIZE_BYTES) };
+        unsafe {
+            std::ptr::copy_nonoverlapping(bytes.as_ptr(), &mut record as *mut Self as *mut u8, RECORD_SIZE_BYTES)
+        };
         Some(record)
     }
 }

@@ -4,8 +4,20 @@
 use serde::{Deserialize, Serialize};
 
 /// Every top-level section a run file may hold, whichever crate owns it.
-pub const ALL_SECTIONS: &[&str] =
-    &["run", "actor", "replay", "learner", "agent", "noise", "world", "robot", "laser", "occupancy", "reward", "episode"];
+pub const ALL_SECTIONS: &[&str] = &[
+    "run",
+    "actor",
+    "replay",
+    "learner",
+    "agent",
+    "noise",
+    "world",
+    "robot",
+    "laser",
+    "occupancy",
+    "reward",
+    "episode",
+];
 
 /// A bound violated by a process section.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
@@ -139,7 +151,12 @@ impl ActorSection {
             format!("must be \"random\" or \"initial\", got \"{}\"", self.initial_policy)
         })?;
         range_u64("actor.reconnect_backoff_initial_ms", self.reconnect_backoff_initial_ms, 1, 60_000)?;
-        range_u64("actor.reconnect_backoff_max_ms", self.reconnect_backoff_max_ms, self.reconnect_backoff_initial_ms, 600_000)?;
+        range_u64(
+            "actor.reconnect_backoff_max_ms",
+            self.reconnect_backoff_max_ms,
+            self.reconnect_backoff_initial_ms,
+            600_000,
+        )?;
         range_u64("actor.tick_sleep_ms", self.tick_sleep_ms, 0, 10_000)
     }
 }

@@ -73,8 +73,10 @@ pub fn episodes(
     node: &Node<ipc::Service>,
     prefix: &str,
     limits: Limits,
-) -> Result<iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, EpisodeSummary, ()>, ServiceError>
-{
+) -> Result<
+    iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, EpisodeSummary, ()>,
+    ServiceError,
+> {
     let name = episodes_name(prefix);
     node.service_builder(&service_name(&name)?)
         .publish_subscribe::<EpisodeSummary>()

@@ -49,6 +49,10 @@ fn killed_actors_and_a_killed_learner_recover() {
         let l = learner_status(learner_port)?;
         (s.inserts_total > before.inserts_total + 200 && l.updates > updates_before + 10).then_some(())
     });
+    // The dead actor's iceoryx2 node is cleaned by replay's periodic dead-node sweep.
+    wait_for(30, "replay to clean the dead actor's node", || {
+        std::fs::read_to_string(dir.join("logs/replay.log")).ok()?.contains("cleaned dead iceoryx2 nodes").then_some(())
+    });
     // A restarted actor 1 rejoins: its transitions arrive again.
     let seen_before = actor_seen(&replay_stats(replay_port).unwrap(), 1).unwrap().transitions;
     let mut actor1 = Process::start("actor-1", "actor", &dir, &prefix, &sets, &["--actor-id", "1"]);
@@ -58,7 +62,11 @@ fn killed_actors_and_a_killed_learner_recover() {
 
     // kill -9 the learner, then restart it with --resume.
     wait_for(60, "a checkpoint", || {
-        std::fs::read_dir(dir.join("checkpoints")).ok()?.filter_map(|e| e.ok()).any(|e| e.file_name().to_string_lossy().ends_with(".bin")).then_some(())
+        std::fs::read_dir(dir.join("checkpoints"))
+            .ok()?
+            .filter_map(|e| e.ok())
+            .any(|e| e.file_name().to_string_lossy().ends_with(".bin"))
+            .then_some(())
     });
     let version_before = replay_stats(replay_port).unwrap().actors.iter().map(|a| a.max_policy_version).max().unwrap();
     learner.kill_9();
@@ -68,7 +76,8 @@ fn killed_actors_and_a_killed_learner_recover() {
     // Actors reconnect by themselves and act with newer weights than before the kill.
     wait_for(120, "actors acting with weights newer than before the kill", || {
         let s = replay_stats(replay_port)?;
-        (actor_seen(&s, 0)?.max_policy_version > version_before && actor_seen(&s, 1)?.max_policy_version > version_before)
+        (actor_seen(&s, 0)?.max_policy_version > version_before
+            && actor_seen(&s, 1)?.max_policy_version > version_before)
             .then_some(())
     });
 

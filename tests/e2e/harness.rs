@@ -121,7 +121,11 @@ impl Process {
     /// output goes to `<run_dir>/logs/<name>.log`.
     pub fn start(name: &str, bin: &str, run_dir: &Path, prefix: &str, sets: &[String], args: &[&str]) -> Self {
         std::fs::create_dir_all(run_dir.join("logs")).unwrap();
-        let log = std::fs::OpenOptions::new().create(true).append(true).open(run_dir.join("logs").join(format!("{name}.log"))).unwrap();
+        let log = std::fs::OpenOptions::new()
+            .create(true)
+            .append(true)
+            .open(run_dir.join("logs").join(format!("{name}.log")))
+            .unwrap();
         let mut command = Command::new(binaries().join(bin));
         command
             .args(["--config", root().join("configs/default.toml").to_str().unwrap()])
@@ -180,7 +184,8 @@ pub fn wait_for<T>(seconds: u64, what: &str, mut probe: impl FnMut() -> Option<T
 pub fn replay_stats(port: u16) -> Option<proto::v1::ReplayStats> {
     let runtime = tokio::runtime::Builder::new_current_thread().enable_all().build().unwrap();
     runtime.block_on(async {
-        let mut client = proto::v1::replay_client::ReplayClient::connect(format!("http://127.0.0.1:{port}")).await.ok()?;
+        let mut client =
+            proto::v1::replay_client::ReplayClient::connect(format!("http://127.0.0.1:{port}")).await.ok()?;
         Some(client.stats(proto::v1::StatsRequest {}).await.ok()?.into_inner())
     })
 }
@@ -189,7 +194,8 @@ pub fn replay_stats(port: u16) -> Option<proto::v1::ReplayStats> {
 pub fn learner_status(port: u16) -> Option<proto::v1::LearnerStatus> {
     let runtime = tokio::runtime::Builder::new_current_thread().enable_all().build().unwrap();
     runtime.block_on(async {
-        let mut client = proto::v1::learner_client::LearnerClient::connect(format!("http://127.0.0.1:{port}")).await.ok()?;
+        let mut client =
+            proto::v1::learner_client::LearnerClient::connect(format!("http://127.0.0.1:{port}")).await.ok()?;
         Some(client.status(proto::v1::StatusRequest {}).await.ok()?.into_inner())
     })
 }

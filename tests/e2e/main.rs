@@ -4,6 +4,6 @@
 //! iceoryx2 service prefix, so tests can run in parallel; every process is stopped, also when a
 //! check fails (the `Run` guard kills what is left).
 
-mod harness;
 mod faults;
+mod harness;
 mod system;
