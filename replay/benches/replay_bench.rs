@@ -8,6 +8,11 @@
 //! - `insert_grpc_transitions_per_s`: the same records over the gRPC Insert client stream on
 //!   loopback (batches of 64).
 //! - `insert_iceoryx2_over_grpc_ratio`: the two above divided (target >= 10).
+//! - `insert_iceoryx2_processes{1,2}_transitions_per_s`: records per second stored by the replay
+//!   receive thread while 1 or 2 separate publisher processes (this binary re-run with
+//!   `--publisher`, as actors would be) send slices of 64 as fast as they can; the share of
+//!   records received is printed beside it (a saturated subscriber drops the oldest samples: the
+//!   service overwrites rather than block an actor).
 //!
 //! Run: `cargo bench -p replay --bench replay_bench` (or `--profile dev` for a quicker build).
 
@@ -196,7 +201,84 @@ fn store_insert(records: &[Transition]) -> f64 {
     median(rates)
 }
 
+/// Child mode: publish `count` records as actor `actor_id` on `prefix`, slices of 64, as fast as
+/// possible.
+fn publisher_process(prefix: &str, count: u64, actor_id: u32) {
+    let node = NodeBuilder::new().signal_handling_mode(SignalHandlingMode::Disabled).create::<ipc::Service>().unwrap();
+    let limits = Limits { actors_max: 4, subscriber_buffer: section().subscriber_buffer as usize };
+    let publisher = services::transitions(&node, prefix, limits)
+        .unwrap()
+        .publisher_builder()
+        .initial_max_slice_len(SLICE)
+        .create()
+        .unwrap();
+    let notifier = services::wake(&node, prefix, limits).unwrap().notifier_builder().create().unwrap();
+    std::thread::sleep(Duration::from_millis(200)); // let the connection settle
+    let mut slice: Vec<Transition> = (0..SLICE as u64).map(record).collect();
+    for r in &mut slice {
+        r.actor_id = actor_id;
+    }
+    let mut sent = 0u64;
+    while sent < count {
+        for (i, r) in slice.iter_mut().enumerate() {
+            r.sequence = sent + i as u64;
+        }
+        let sample = publisher.loan_slice_uninit(SLICE).unwrap();
+        sample.write_from_slice(&slice).send().unwrap();
+        let _ = notifier.notify();
+        sent += SLICE as u64;
+    }
+}
+
+/// 1 or 2 publisher processes into the replay receive thread: stored records per second.
+fn iceoryx2_processes(processes: u32, per_process: u64) -> (f64, f64) {
+    let prefix = format!("replay-bench-{}-proc{processes}", std::process::id());
+    let replay = section();
+    let run = run_section(&prefix, "127.0.0.1:1");
+    let store = Arc::new(ReplayStore::new(&replay, 1, 16));
+    let receiver = replay::spawn_receiver(store.clone(), &run, &replay).unwrap();
+    std::thread::sleep(Duration::from_millis(100));
+    let exe = std::env::current_exe().unwrap();
+    let children: Vec<_> = (0..processes)
+        .map(|id| {
+            std::process::Command::new(&exe)
+                .args(["--publisher", &prefix, &per_process.to_string(), &id.to_string()])
+                .spawn()
+                .unwrap()
+        })
+        .collect();
+    // Time from the first stored record to the last (the children's start-up excluded).
+    while store.inserts_total() == 0 {
+        std::thread::yield_now();
+    }
+    let start = Instant::now();
+    let mut last_change = Instant::now();
+    let mut last = store.inserts_total();
+    let mut end = start;
+    while last_change.elapsed() < Duration::from_millis(300) {
+        std::thread::sleep(Duration::from_millis(1));
+        let now = store.inserts_total();
+        if now != last {
+            last = now;
+            last_change = Instant::now();
+            end = last_change;
+        }
+    }
+    for mut child in children {
+        assert!(child.wait().unwrap().success(), "publisher process failed");
+    }
+    store.shutdown();
+    receiver.join().unwrap();
+    let stored = store.inserts_total() as f64;
+    (stored / (end - start).as_secs_f64(), stored / (processes as f64 * per_process as f64))
+}
+
 fn main() {
+    let args: Vec<String> = std::env::args().collect();
+    if let Some(i) = args.iter().position(|a| a == "--publisher") {
+        publisher_process(&args[i + 1], args[i + 2].parse().unwrap(), args[i + 3].parse().unwrap());
+        return;
+    }
     let records: Vec<Transition> = (0..200_000u64).map(record).collect();
     let direct = store_insert(&records);
     println!("BENCH insert_store_direct_transitions_per_s {direct:.0}");
@@ -207,4 +289,15 @@ fn main() {
     println!("BENCH insert_iceoryx2_transitions_per_s {iceoryx2:.0}");
     println!("BENCH insert_grpc_transitions_per_s {grpc_insert:.0}");
     println!("BENCH insert_iceoryx2_over_grpc_ratio {:.1}", iceoryx2 / grpc_insert);
+    for processes in [1, 2] {
+        let mut rates = Vec::new();
+        let mut shares = Vec::new();
+        for _ in 0..3 {
+            let (rate, share) = iceoryx2_processes(processes, 1_000_000);
+            rates.push(rate);
+            shares.push(share);
+        }
+        println!("BENCH insert_iceoryx2_processes{processes}_transitions_per_s {:.0}", median(rates));
+        println!("INFO  processes{processes}: share of published records stored {:.3}", median(shares));
+    }
 }
