@@ -18,7 +18,8 @@ pub fn binaries() -> PathBuf {
         let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
         let status = Command::new(cargo)
             .current_dir(root())
-            .args(["build", "-p", "replay", "-p", "learner", "-p", "actor"])
+            // The test profile: `cargo test` has built every dependency in it already.
+            .args(["build", "--profile", "test", "-p", "replay", "-p", "learner", "-p", "actor"])
             .status()
             .expect("cargo runs");
         assert!(status.success(), "building the binaries failed");
