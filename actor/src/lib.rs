@@ -236,12 +236,12 @@ pub fn run(config: ActorConfig, run_dir: PathBuf, stop: Arc<AtomicBool>) -> Resu
             let sample = publisher.loan_slice_uninit(count).map_err(|e| anyhow::anyhow!("loan: {e:?}"))?;
             let sample = sample.write_from_slice(&records_out[..count]);
             sample.send().map_err(|e| anyhow::anyhow!("send: {e:?}"))?;
-            let _ = notifier.notify();
             summary.transitions_published += count as u64;
             summary.max_published_policy_version = summary.max_published_policy_version.max(version);
         }
 
         // Episode ends: a summary each, then a new episode with a fresh seed.
+        let episodes_before = summary.episodes;
         for env_id in 0..k {
             let Ok(outcome) = outcomes[env_id] else { continue };
             if !(outcome.terminal || outcome.truncated) {
@@ -268,7 +268,8 @@ pub fn run(config: ActorConfig, run_dir: PathBuf, stop: Arc<AtomicBool>) -> Resu
             let seed = episode_seed(config.run.seed, actor_id, env_id as u32, episode_counters[env_id]);
             batch.envs_mut()[env_id].reset(seed, &start).with_context(|| format!("env {env_id}: reset"))?;
         }
-        if count > 0 {
+        // One wake-up per tick, after both the transitions and the episode summaries are out.
+        if count > 0 || summary.episodes > episodes_before {
             let _ = notifier.notify();
         }
         if !tick_sleep.is_zero() {
@@ -294,9 +295,9 @@ pub fn run(config: ActorConfig, run_dir: PathBuf, stop: Arc<AtomicBool>) -> Resu
     Ok(summary)
 }
 
-/// The policy before the first weights: the actor's own seeded network (`initial`) or, with
-/// `random`, a network that is never asked (uniform actions are used instead).
 impl ActorConfig {
+    /// The policy before the first weights: the actor's own seeded network (`initial`) or, with
+    /// `random`, a network that is never asked (uniform actions are used instead).
     fn initial_policy(&self) -> Policy {
         let mut agent = self.agent.clone();
         agent.seed = agent.seed.wrapping_add(self.actor_id as u64 + 1);

@@ -127,7 +127,7 @@ pub struct EpisodeStats {
     pub distance_m: f64,
     /// Coverage so far, 0..1.
     pub coverage: f64,
-    /// Sub-steps refused by collisions, summed over steps (a step counts once).
+    /// Steps in which a sub-step was refused by a collision.
     pub blocked_steps: u32,
     /// Why it ended, once it has.
     pub end: Option<EndReason>,
