@@ -11,7 +11,10 @@ use serde::{Deserialize, Serialize};
 use std::fmt;
 
 /// Names of the top-level sections the simulator reads.
-pub const SIM_SECTIONS: &[&str] = &["world", "robot", "laser", "occupancy", "reward", "episode"];
+pub const SIM_SECTIONS: &[&str] = &["world", "robot", "laser", "occupancy", "reward", "episode", "observation"];
+
+/// Observation entries added by `observation.frontier`.
+pub const FRONTIER_FEATURES: usize = 3;
 
 /// A configuration error: which file, which field, and what is wrong (with the allowed range).
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
@@ -41,6 +44,41 @@ pub struct SimConfig {
     pub reward: RewardConfig,
     /// Episode rules.
     pub episode: EpisodeConfig,
+    /// What the agent observes beyond the laser (off by default: the paper's 50 ranges).
+    pub observation: ObservationConfig,
+}
+
+/// `[observation]`: features beyond the paper's beam ranges, derived from the robot's own map
+/// (never the ground truth). Off by default.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ObservationConfig {
+    /// Append three frontier features after the ranges: sin and cos of the bearing (relative to
+    /// the heading) of the point `lookahead_m` along the shortest path to the nearest frontier of
+    /// the robot's map, and that path's length over `distance_scale_m`, clamped to 1 (with no
+    /// reachable frontier: 0, 1, 1). See `plan.rs`.
+    pub frontier: bool,
+    /// Cell of the planning grid, metres (a whole number of map cells).
+    pub planning_cell_m: f64,
+    /// How far along the path the bearing looks, metres.
+    pub lookahead_m: f64,
+    /// Path length that maps to feature value 1, metres.
+    pub distance_scale_m: f64,
+    /// A frontier the robot stays within `planning_cell_m` of for this many steps without it
+    /// clearing is dropped for the rest of the episode (steps).
+    pub frontier_patience_steps: u32,
+}
+
+impl Default for ObservationConfig {
+    fn default() -> Self {
+        Self {
+            frontier: false,
+            planning_cell_m: 0.2,
+            lookahead_m: 1.0,
+            distance_scale_m: 10.0,
+            frontier_patience_steps: 3,
+        }
+    }
 }
 
 /// `[world]`: which ground-truth map the robot explores.
@@ -157,6 +195,10 @@ pub struct RewardConfig {
     pub range_term: RangeTerm,
     /// Reward of the step on which the robot is found bumped (the episode ends), unitless.
     pub collision_penalty: f64,
+    /// Extra reward on the step that reaches `episode.explored_coverage` (paper: 0).
+    pub explored_bonus: f64,
+    /// Subtracted from every step's reward (paper: 0): makes finishing sooner worth more.
+    pub step_cost: f64,
 }
 
 /// Where an episode starts.
@@ -233,6 +275,8 @@ impl Default for RewardConfig {
             f_explored: 0.0013,
             range_term: RangeTerm::Min,
             collision_penalty: -10.0,
+            explored_bonus: 0.0,
+            step_cost: 0.0,
         }
     }
 }
@@ -321,11 +365,17 @@ impl SimConfig {
                 "occupancy" => config.occupancy = OccupancyConfig::deserialize(value).map_err(section)?,
                 "reward" => config.reward = RewardConfig::deserialize(value).map_err(section)?,
                 "episode" => config.episode = EpisodeConfig::deserialize(value).map_err(section)?,
+                "observation" => config.observation = ObservationConfig::deserialize(value).map_err(section)?,
                 _ => {}
             }
         }
         config.validate(file)?;
         Ok(config)
+    }
+
+    /// Length of the observation vector: the beams, plus 3 with `observation.frontier`.
+    pub fn observation_dim(&self) -> usize {
+        self.laser.beams as usize + if self.observation.frontier { FRONTIER_FEATURES } else { 0 }
     }
 
     /// Reads and parses a TOML file (see [`SimConfig::from_toml_str`]).
@@ -413,6 +463,13 @@ impl SimConfig {
         c.range("reward.d_range", rw.d_range, -100.0, 100.0);
         c.range("reward.f_explored", rw.f_explored, -100.0, 100.0);
         c.range("reward.collision_penalty", rw.collision_penalty, -1.0e6, 0.0);
+        c.range("reward.explored_bonus", rw.explored_bonus, 0.0, 1.0e6);
+        c.range("reward.step_cost", rw.step_cost, 0.0, 1.0e6);
+        let ob = &self.observation;
+        c.range("observation.planning_cell_m", ob.planning_cell_m, w.resolution_m, 2.0);
+        c.range_open_low("observation.lookahead_m", ob.lookahead_m, 0.0, 100.0);
+        c.range_open_low("observation.distance_scale_m", ob.distance_scale_m, 0.0, 10_000.0);
+        c.range_u32("observation.frontier_patience_steps", ob.frontier_patience_steps, 1, 1_000_000);
         let e = &self.episode;
         c.range_u32("episode.max_steps", e.max_steps, 1, 1_000_000);
         c.range_open_low("episode.explored_coverage", e.explored_coverage, 0.0, 1.0);

@@ -6,10 +6,11 @@
 //! `bump_identical_poses` identical poses, explored at `explored_coverage`, truncated at
 //! `max_steps`). No I/O, no allocation per step, deterministic given the reset seed.
 
-use crate::config::{RangeTerm, SimConfig, StartConfig};
+use crate::config::{RangeTerm, SimConfig, StartConfig, FRONTIER_FEATURES};
 use crate::grid::{GridError, GroundTruth};
 use crate::laser::{cast, BeamLayout};
 use crate::occupancy::OccupancyMap;
+use crate::plan::Planner;
 use crate::robot::{drive, pose, CollisionGrid, Pose};
 use crate::{config::ProceduralConfig, maps};
 use nalgebra::Point2;
@@ -186,6 +187,17 @@ pub struct Env {
     range_noise: Option<Normal<f64>>,
     path: Vec<Pose>,
     episode: EpisodeStats,
+    /// The frontier features' planner and state (with `observation.frontier`).
+    frontier: Option<Box<FrontierFeatures>>,
+}
+
+/// State of the frontier observation features (see [`crate::config::ObservationConfig`]).
+#[derive(Debug, Clone)]
+struct FrontierFeatures {
+    planner: Planner,
+    path: Vec<usize>,
+    goal: Option<usize>,
+    steps_at_goal: u32,
 }
 
 impl Env {
@@ -201,6 +213,14 @@ impl Env {
         let map = OccupancyMap::new(&world.truth, &config.occupancy);
         let range_noise = (config.laser.range_noise_std_m > 0.0)
             .then(|| Normal::new(0.0, config.laser.range_noise_std_m).expect("validated std"));
+        let frontier = config.observation.frontier.then(|| {
+            Box::new(FrontierFeatures {
+                planner: Planner::new(&world.truth, config.observation.planning_cell_m),
+                path: Vec::new(),
+                goal: None,
+                steps_at_goal: 0,
+            })
+        });
         Ok(Self {
             substeps: (config.robot.step_s / config.robot.substep_s).round().max(1.0) as u32,
             layout: BeamLayout::new(beams, config.laser.fov_deg, config.laser.max_range_m),
@@ -213,11 +233,12 @@ impl Env {
             started: false,
             reachable_cells: 1,
             ranges_m: vec![config.laser.max_range_m; beams],
-            observation: vec![1.0; beams],
+            observation: vec![1.0; config.observation_dim()],
             rng: ChaCha8Rng::seed_from_u64(0),
             range_noise,
             path: Vec::with_capacity(config.episode.max_steps as usize + 1),
             episode: EpisodeStats::default(),
+            frontier,
         })
     }
 
@@ -251,6 +272,14 @@ impl Env {
         self.path.push(self.pose);
         self.episode = EpisodeStats::default();
         self.started = true;
+        if let Some(f) = &mut self.frontier {
+            if !f.planner.fits(&self.world.truth) {
+                f.planner = Planner::new(&self.world.truth, self.config.observation.planning_cell_m);
+            }
+            f.planner.clear_blacklist();
+            f.goal = None;
+            f.steps_at_goal = 0;
+        }
         self.scan();
         self.episode.coverage = self.coverage();
         Ok(&self.observation)
@@ -319,7 +348,47 @@ impl Env {
             self.ranges_m[k] = range;
             self.observation[k] = (range / max_range_m) as f32;
         }
-        self.map.apply_scan().explored
+        let explored = self.map.apply_scan().explored;
+        if self.frontier.is_some() {
+            self.frontier_features();
+        }
+        explored
+    }
+
+    /// Writes the three frontier features after the ranges (see `ObservationConfig`).
+    fn frontier_features(&mut self) {
+        let Some(f) = self.frontier.as_deref_mut() else { return };
+        let o = &self.config.observation;
+        let at = Point2::from(self.pose.translation.vector);
+        f.planner.update(&self.map);
+        let mut features = [0.0f32, 1.0, 1.0];
+        // Bounded: each round drops a frontier or ends the loop.
+        for _ in 0..4 {
+            f.planner.search(&at, false);
+            let Some(goal) = f.planner.nearest_frontier_sticky(f.goal, crate::explore::STICKY_MARGIN_M) else {
+                f.goal = None;
+                break;
+            };
+            if f.goal == Some(goal) {
+                f.steps_at_goal += 1;
+            } else {
+                f.goal = Some(goal);
+                f.steps_at_goal = 0;
+            }
+            let distance_m = f.planner.distance_m(goal).unwrap_or(f64::INFINITY);
+            if distance_m <= f.planner.cell_m() && f.steps_at_goal >= o.frontier_patience_steps {
+                f.planner.blacklist(goal, 1);
+                f.goal = None;
+                continue;
+            }
+            let target = f.planner.lookahead(goal, o.lookahead_m, &mut f.path).unwrap_or(at);
+            let offset = target - at;
+            let bearing = if offset.norm() < 1e-9 { 0.0 } else { offset.y.atan2(offset.x) - self.pose.rotation.angle() };
+            features = [bearing.sin() as f32, bearing.cos() as f32, (distance_m / o.distance_scale_m).min(1.0) as f32];
+            break;
+        }
+        let beams = self.layout.beams();
+        self.observation[beams..beams + FRONTIER_FEATURES].copy_from_slice(&features);
     }
 
     /// Applies `action = [v_mps, w_radps]` (clamped to the robot's bounds) for one control period.
@@ -352,11 +421,16 @@ impl Env {
         let bumped = self.same_pose_run >= episode_rules.bump_identical_poses;
         let r = &self.config.reward;
         // Paper Eq. 9: r_t = k v_t + q w_t^2 + d s_t + f E_t; a bump ends the episode with the penalty.
-        let reward = if bumped {
+        let mut reward = if bumped {
             r.collision_penalty
         } else {
             r.k_linear * v + r.q_angular * w * w + r.d_range * range_term + r.f_explored * explored
         };
+        // Extensions beyond Eq. 9 (both 0 in the paper's preset).
+        reward -= r.step_cost;
+        if !bumped && coverage >= episode_rules.explored_coverage {
+            reward += r.explored_bonus;
+        }
         let steps = self.episode.steps + 1;
         let end = if bumped {
             Some(EndReason::Bumped)
@@ -389,7 +463,8 @@ impl Env {
         })
     }
 
-    /// The latest observation: each beam's range divided by max range (no return = 1).
+    /// The latest observation: each beam's range divided by max range (no return = 1), then the
+    /// frontier features when `observation.frontier` is on.
     pub fn observation(&self) -> &[f32] {
         &self.observation
     }

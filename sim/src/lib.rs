@@ -18,15 +18,21 @@
 
 pub mod config;
 pub mod env;
+pub mod explore;
 pub mod grid;
 pub mod laser;
 pub mod maps;
 pub mod occupancy;
+pub mod plan;
 pub mod render;
 pub mod robot;
 pub mod ros_map;
 
 use std::path::{Path, PathBuf};
+
+/// Episode seeds with this bit set are reserved for evaluation on held-out procedural maps:
+/// training seeds always have it clear.
+pub const HELD_OUT_SEED_BIT: u64 = 1 << 63;
 
 /// Errors resolving `[world] map` to a map source.
 #[derive(Debug, thiserror::Error)]

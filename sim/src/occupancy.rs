@@ -187,6 +187,19 @@ impl OccupancyMap {
         self.word[index] & OBSERVED != 0
     }
 
+    /// Unknown (never observed), free (p <= 0.5) or occupied (p > 0.5).
+    #[inline]
+    pub fn class(&self, index: usize) -> crate::plan::CellClass {
+        let word = self.word[index];
+        if word & OBSERVED == 0 {
+            crate::plan::CellClass::Unknown
+        } else if level_of(word) > 0 {
+            crate::plan::CellClass::Occupied
+        } else {
+            crate::plan::CellClass::Free
+        }
+    }
+
     /// Number of cells updated at least once.
     pub fn observed_cells(&self) -> usize {
         self.observed_cells

@@ -3,6 +3,7 @@
 mod alloc_count;
 mod config;
 mod episode;
+mod explore;
 mod geometry;
 mod maps;
 mod occupancy;

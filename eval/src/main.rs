@@ -1,0 +1,260 @@
+//! `eval`: evaluates a checkpoint or a classical explorer, and draws training curves.
+//!
+//! ```text
+//! eval run --run runs/<dir>                       # the newest checkpoint of a run
+//! eval run --controller frontier-nearest          # a baseline on configs/default.toml
+//! eval run --controller gwo --maps simple --episodes 5 --out out/gwo
+//! eval curve --episodes runs/<dir>/episodes.csv --out fig11.png
+//! ```
+
+use anyhow::{bail, Context, Result};
+use clap::{Parser, Subcommand};
+use eval::{figures, policy, run_episode, summarize, EpisodeResult, EpisodeSpec};
+use indicatif::{ProgressBar, ProgressStyle};
+use rayon::prelude::*;
+use sim::config::SimConfig;
+use sim::env::{Env, MapSource, Start};
+use sim::explore::{self, Explorer};
+use std::path::{Path, PathBuf};
+
+#[derive(Parser)]
+#[command(about = "Evaluate exploration policies and baselines")]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Runs a controller on maps and start poses, without exploration noise.
+    Run(RunArgs),
+    /// Draws the episode return and coverage of a training run with moving averages (Figure 11).
+    Curve {
+        /// The run's episodes.csv.
+        #[arg(long)]
+        episodes: PathBuf,
+        /// Output PNG.
+        #[arg(long)]
+        out: PathBuf,
+        /// Moving-average window, episodes.
+        #[arg(long, default_value_t = 50)]
+        window: usize,
+    },
+}
+
+#[derive(clap::Args)]
+struct RunArgs {
+    /// Run directory of a training run (its newest checkpoint and its configuration).
+    #[arg(long)]
+    run: Option<PathBuf>,
+    /// A checkpoint file (default: the newest in --run).
+    #[arg(long)]
+    checkpoint: Option<PathBuf>,
+    /// Run configuration (default: the run's learner-config.toml; for baselines configs/default.toml).
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// Override a config field: --set section.field=value (repeatable).
+    #[arg(long = "set")]
+    sets: Vec<String>,
+    /// ddpg (a checkpoint), frontier-nearest, frontier-largest, gwo or random.
+    #[arg(long)]
+    controller: Option<String>,
+    /// Comma-separated maps: simple, obstacles, heldout (procedural maps from seeds training
+    /// never uses), or ROS map .yaml files.
+    #[arg(long, default_value = "simple,obstacles,heldout")]
+    maps: String,
+    /// Held-out procedural maps.
+    #[arg(long, default_value_t = 20)]
+    heldout: usize,
+    /// Random starts per fixed map (the paper's start is added on simple and obstacles).
+    #[arg(long, default_value_t = 10)]
+    episodes: usize,
+    /// Seed of the start poses and held-out maps.
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+    /// Output folder: episodes.csv, episodes.jsonl, summary.json, figures/*.png.
+    #[arg(long)]
+    out: Option<PathBuf>,
+    /// What to print: table, csv or jsonl.
+    #[arg(long, default_value = "table")]
+    format: String,
+    /// Also print one row per episode (table format).
+    #[arg(long)]
+    per_episode: bool,
+    /// Path figures kept per map group (written with --out).
+    #[arg(long, default_value_t = 1)]
+    figures: usize,
+    /// Worker threads (default: all cores).
+    #[arg(long)]
+    threads: Option<usize>,
+    /// No progress bar.
+    #[arg(long)]
+    quiet: bool,
+}
+
+fn main() -> Result<()> {
+    match Cli::parse().command {
+        Command::Run(args) => run(args),
+        Command::Curve { episodes, out, window } => {
+            let points = figures::read_training_episodes(&episodes)?;
+            let png = figures::training_curve_png(&points, window)?;
+            write(&out, &png)?;
+            eprintln!("eval: {} episodes -> {}", points.len(), out.display());
+            Ok(())
+        }
+    }
+}
+
+fn write(path: &Path, bytes: &[u8]) -> Result<()> {
+    if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
+        std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+    }
+    std::fs::write(path, bytes).with_context(|| format!("writing {}", path.display()))
+}
+
+/// SplitMix64: distinct seeds from one.
+fn mix(seed: u64, k: u64) -> u64 {
+    let mut z = seed ^ k.wrapping_mul(0x9E37_79B9_7F4A_7C15);
+    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+    z ^ (z >> 31)
+}
+
+fn specs(args: &RunArgs, config: &SimConfig, base_dir: &Path) -> Result<Vec<EpisodeSpec>> {
+    let mut specs = Vec::new();
+    for (g, name) in args.maps.split(',').map(str::trim).filter(|s| !s.is_empty()).enumerate() {
+        if name == "heldout" {
+            let source = sim::load_map_source(config, "procedural", base_dir)?;
+            for i in 0..args.heldout {
+                let seed = sim::HELD_OUT_SEED_BIT | (mix(args.seed, 1_000 + i as u64) >> 1);
+                specs.push(EpisodeSpec {
+                    group: "heldout".into(),
+                    map: format!("heldout-{i}"),
+                    source: source.clone(),
+                    start_label: "random".into(),
+                    start: Start::Random,
+                    seed,
+                    figure: i < args.figures,
+                });
+            }
+            continue;
+        }
+        let source = sim::load_map_source(config, name, base_dir).with_context(|| format!("--maps {name}"))?;
+        if matches!(source, MapSource::Procedural { .. }) {
+            bail!("--maps procedural: use `heldout` for procedural maps");
+        }
+        let group = Path::new(name).file_stem().map(|s| s.to_string_lossy().to_string()).unwrap_or(name.into());
+        let mut kept = 0;
+        if let Some(p) = eval::paper_start(name) {
+            specs.push(EpisodeSpec {
+                group: group.clone(),
+                map: group.clone(),
+                source: source.clone(),
+                start_label: "paper".into(),
+                start: Start::Pose(p),
+                seed: mix(args.seed, 0) >> 1,
+                figure: kept < args.figures,
+            });
+            kept += 1;
+        }
+        for k in 0..args.episodes {
+            specs.push(EpisodeSpec {
+                group: group.clone(),
+                map: group.clone(),
+                source: source.clone(),
+                start_label: "random".into(),
+                start: Start::Random,
+                seed: mix(args.seed, (g as u64 + 1) * 100_000 + k as u64) >> 1,
+                figure: kept < args.figures,
+            });
+            kept += 1;
+        }
+    }
+    if specs.is_empty() {
+        bail!("--maps names no map");
+    }
+    Ok(specs)
+}
+
+fn run(args: RunArgs) -> Result<()> {
+    let learned = args.run.is_some() || args.checkpoint.is_some();
+    let controller = args.controller.clone().unwrap_or_else(|| if learned { "ddpg".into() } else { "frontier-nearest".into() });
+    if controller == "ddpg" && !learned {
+        bail!("--controller ddpg needs --run <dir> or --checkpoint <file>");
+    }
+    if controller != "ddpg" && !explore::EXPLORERS.contains(&controller.as_str()) {
+        bail!("--controller {controller}: expected ddpg or one of {}", explore::EXPLORERS.join(", "));
+    }
+    if !["table", "csv", "jsonl"].contains(&args.format.as_str()) {
+        bail!("--format {}: expected table, csv or jsonl", args.format);
+    }
+    let (sim_config, base_dir, policy) = if controller == "ddpg" {
+        let loaded = policy::load(args.run.as_deref(), args.checkpoint.as_deref(), args.config.as_deref(), &args.sets)?;
+        let sim = SimConfig::from_toml_str(
+            &loaded.resolved_toml,
+            &loaded.config_file.display().to_string(),
+            proto::sections::ALL_SECTIONS,
+        )?;
+        eprintln!("eval: {} (policy version {})", loaded.checkpoint.display(), loaded.policy.version());
+        let base = loaded.config_file.parent().unwrap_or(Path::new(".")).to_path_buf();
+        (sim, base, Some(loaded.policy))
+    } else {
+        let path = args.config.clone().unwrap_or_else(|| PathBuf::from("configs/default.toml"));
+        let file = proto::runfile::RunFile::load(&path, &args.sets)?;
+        let sim = SimConfig::from_toml_str(&file.to_toml(), &path.display().to_string(), proto::sections::ALL_SECTIONS)?;
+        (sim, path.parent().unwrap_or(Path::new(".")).to_path_buf(), None)
+    };
+    let specs = specs(&args, &sim_config, &base_dir)?;
+    let pool = rayon::ThreadPoolBuilder::new().num_threads(args.threads.unwrap_or(0)).build()?;
+    let bar = if args.quiet { ProgressBar::hidden() } else { ProgressBar::new(specs.len() as u64) };
+    bar.set_style(
+        ProgressStyle::with_template("{prefix} [{bar:30}] {pos}/{len} episodes {elapsed_precise} eta {eta}")
+            .expect("valid template")
+            .progress_chars("=> "),
+    );
+    bar.set_prefix(controller.clone());
+    let results: Vec<Result<EpisodeResult>> = pool.install(|| {
+        specs
+            .par_iter()
+            .map(|spec| {
+                let mut controller: Box<dyn Explorer> = match &policy {
+                    Some(p) => Box::new(p.clone()),
+                    None => {
+                        let env = Env::new(&sim_config, spec.source.clone())?;
+                        explore::by_name(&controller, &env).expect("checked name")
+                    }
+                };
+                let r = run_episode(&sim_config, spec, controller.as_mut())
+                    .with_context(|| format!("{} seed {}", spec.map, spec.seed));
+                bar.inc(1);
+                r
+            })
+            .collect()
+    });
+    bar.finish_and_clear();
+    let results: Vec<EpisodeResult> = results.into_iter().collect::<Result<_>>()?;
+    let summaries = summarize(&results);
+    match args.format.as_str() {
+        "csv" => print!("{}", eval::episodes_csv(&results)),
+        "jsonl" => print!("{}", eval::episodes_jsonl(&results)),
+        _ => {
+            if args.per_episode {
+                println!("{}", eval::episode_table(&results));
+            }
+            print!("{}", eval::summary_table(&controller, &summaries));
+        }
+    }
+    if let Some(out) = &args.out {
+        write(&out.join("episodes.csv"), eval::episodes_csv(&results).as_bytes())?;
+        write(&out.join("episodes.jsonl"), eval::episodes_jsonl(&results).as_bytes())?;
+        let summary = serde_json::json!({ "controller": controller, "seed": args.seed, "groups": summaries });
+        write(&out.join("summary.json"), serde_json::to_string_pretty(&summary)?.as_bytes())?;
+        for r in &results {
+            if let Some(png) = &r.figure_png {
+                write(&out.join("figures").join(format!("{}-{}-{}.png", r.map, r.start, r.seed)), png)?;
+            }
+        }
+        eprintln!("eval: wrote {}", out.display());
+    }
+    Ok(())
+}

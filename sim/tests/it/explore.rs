@@ -1,0 +1,142 @@
+//! The planner on the robot's map, the frontier features and the classical explorers.
+
+use crate::small_room;
+use nalgebra::Point2;
+use sim::config::SimConfig;
+use sim::env::{EndReason, Env, Start};
+use sim::explore::{self, Explorer, PathFollower};
+use sim::grid::GroundTruth;
+use sim::plan::Planner;
+
+/// An empty room of `w x h` metres inside 0.2 m walls, 0.1 m cells.
+fn open_room(w: f64, h: f64) -> GroundTruth {
+    let (cw, ch) = ((w / 0.1).round() as usize + 4, (h / 0.1).round() as usize + 4);
+    let mut occupied = vec![false; cw * ch];
+    for y in 0..ch {
+        for x in 0..cw {
+            if x < 2 || y < 2 || x >= cw - 2 || y >= ch - 2 {
+                occupied[y * cw + x] = true;
+            }
+        }
+    }
+    GroundTruth::new("open", cw, ch, 0.1, [-0.2, -0.2], occupied).unwrap()
+}
+
+fn run(env: &mut Env, explorer: &mut dyn Explorer, seed: u64) -> (f64, u32, Option<EndReason>) {
+    env.reset(seed, &Start::Random).unwrap();
+    explorer.reset(env, seed);
+    while env.episode().end.is_none() {
+        let a = explorer.act(env);
+        env.step(a).unwrap();
+    }
+    (env.coverage(), env.episode().blocked_steps, env.episode().end)
+}
+
+#[test]
+fn chamfer_distances_are_close_to_euclidean_in_a_seen_room() {
+    let config = SimConfig::default();
+    let mut env = Env::with_map(&config, open_room(6.0, 4.0));
+    let mut frontier = explore::by_name("frontier-nearest", &env).unwrap();
+    let (coverage, _, _) = run(&mut env, frontier.as_mut(), 3);
+    assert!(coverage >= 0.99, "room not explored: {coverage}");
+    let mut planner = Planner::new(&env.world().truth, 0.2);
+    planner.update(env.occupancy());
+    let from = Point2::new(1.1, 1.1);
+    assert_eq!(planner.search(&from, false), None);
+    for to in [Point2::new(4.9, 1.1), Point2::new(4.5, 3.1), Point2::new(1.1, 3.1), Point2::new(3.1, 2.5)] {
+        let cell = planner.cell_of(&to).unwrap();
+        let geodesic = planner.distance_m(cell).expect("reachable in an empty room");
+        let straight = (planner.center(cell) - planner.center(planner.cell_of(&from).unwrap())).norm();
+        assert!(geodesic >= 0.99 * straight && geodesic <= 1.09 * straight, "{to}: {geodesic} vs {straight}");
+    }
+}
+
+#[test]
+fn a_seen_room_has_no_frontier_and_an_unseen_one_does() {
+    let config = SimConfig::default();
+    let mut env = Env::with_map(&config, open_room(6.0, 4.0));
+    env.reset(1, &Start::Random).unwrap();
+    let mut planner = Planner::new(&env.world().truth, 0.2);
+    planner.update(env.occupancy());
+    let at = Point2::from(env.pose().translation.vector);
+    let first = planner.search(&at, true).expect("a fresh map has frontiers");
+    assert!(planner.is_frontier(first));
+    planner.search(&at, false);
+    assert!(!planner.frontiers().is_empty());
+    // With the episode's explored rule off, the explorer keeps going until no frontier is left:
+    // by then it has seen the whole room.
+    let mut config = SimConfig::default();
+    config.episode.explored_coverage = 1.0;
+    config.episode.max_steps = 400;
+    let mut env = Env::with_map(&config, open_room(6.0, 4.0));
+    let mut frontier = explore::by_name("frontier-nearest", &env).unwrap();
+    let (coverage, collisions, _) = run(&mut env, frontier.as_mut(), 1);
+    assert_eq!(collisions, 0);
+    assert!(coverage >= 0.995, "coverage {coverage}");
+}
+
+#[test]
+fn every_baseline_explores_a_small_room_without_collision() {
+    let mut config = SimConfig::default();
+    // The random walk needs the most steps.
+    config.episode.max_steps = 3000;
+    for seed in [5, 11] {
+        let truth = small_room(seed);
+        for name in explore::EXPLORERS {
+            let mut env = Env::with_map(&config, truth.clone());
+            let mut explorer = explore::by_name(name, &env).unwrap();
+            let (coverage, collisions, end) = run(&mut env, explorer.as_mut(), seed);
+            assert_eq!(collisions, 0, "{name} on room {seed} collided");
+            assert_eq!(end, Some(EndReason::Explored), "{name} on room {seed}: coverage {coverage}");
+        }
+    }
+}
+
+#[test]
+fn explorers_are_deterministic_given_the_seed() {
+    let config = SimConfig::default();
+    let truth = small_room(4);
+    for name in explore::EXPLORERS {
+        let mut paths = Vec::new();
+        for _ in 0..2 {
+            let mut env = Env::with_map(&config, truth.clone());
+            let mut explorer = explore::by_name(name, &env).unwrap();
+            run(&mut env, explorer.as_mut(), 9);
+            paths.push(env.path().to_vec());
+        }
+        assert_eq!(paths[0], paths[1], "{name}");
+    }
+}
+
+#[test]
+fn frontier_features_lead_a_scripted_follower_through_the_room() {
+    // Steering by the three features alone (bearing and distance to the nearest frontier)
+    // explores the room: the features carry what a reactive policy needs.
+    let mut config = SimConfig::default();
+    config.observation.frontier = true;
+    config.episode.max_steps = 400;
+    for seed in [2, 8] {
+        let mut env = Env::with_map(&config, small_room(seed));
+        assert_eq!(env.observation_len(), config.laser.beams as usize + 3);
+        env.reset(seed, &Start::Random).unwrap();
+        let follower = PathFollower::default();
+        while env.episode().end.is_none() {
+            let o = env.observation();
+            assert!(o.iter().all(|v| v.is_finite() && (-1.0..=1.0).contains(v)), "{o:?}");
+            let b = o.len() - 3;
+            let bearing = (o[b] as f64).atan2(o[b + 1] as f64) + env.pose().rotation.angle();
+            let target = Point2::from(env.pose().translation.vector) + nalgebra::Vector2::new(bearing.cos(), bearing.sin());
+            let a = follower.action(&env, &target);
+            env.step(a).unwrap();
+        }
+        assert_eq!(env.episode().end, Some(EndReason::Explored), "room {seed}: {}", env.coverage());
+    }
+}
+
+#[test]
+fn observation_without_features_is_the_papers() {
+    let config = SimConfig::default();
+    assert_eq!(config.observation_dim(), 50);
+    let env = Env::with_map(&config, small_room(1));
+    assert_eq!(env.observation_len(), 50);
+}
