@@ -7,8 +7,19 @@
 #
 #   deploy/local.sh [--config FILE] [--actors-per-core X | --actors N] [--run-dir DIR] [--resume]
 #                   [--set section.field=value]... [--no-build] [--debug]
+#                   [--metrics-port P | --no-metrics] [--prometheus [--prometheus-port P]]
+#                   [--scrape-interval DURATION]
 #
-# Environment: LOCAL_SH_BIN_DIR=DIR uses prebuilt replay/learner/actor binaries from DIR.
+# Metrics: every process serves Prometheus text on 127.0.0.1: replay on P (default 9400), the
+# learner on P+1, actor i on P+2+i (the ports are checked free first and printed). The run dir
+# gets prometheus-targets.json (file_sd targets with role/actor labels) and prometheus.yml
+# (deploy/prometheus.yml pointing at that file). --prometheus also starts a Prometheus server
+# (`prometheus` on PATH, or $PROMETHEUS) on 127.0.0.1:9095 (--prometheus-port) with its data in
+# the run dir's prometheus/, stopped with the run; --scrape-interval (default 5s) goes into the
+# run's prometheus.yml.
+#
+# Environment: LOCAL_SH_BIN_DIR=DIR uses prebuilt replay/learner/actor binaries from DIR;
+# PROMETHEUS=FILE the Prometheus binary.
 set -euo pipefail
 
 root=$(cd "$(dirname "$0")/.." && pwd)
@@ -20,6 +31,11 @@ resume=0
 build=1
 profile=release
 sets=()
+metrics=1
+metrics_port=9400
+prometheus=0
+prometheus_port=9095
+scrape_interval=5s
 
 die() { echo "local.sh: $*" >&2; exit 2; }
 while [ $# -gt 0 ]; do
@@ -32,7 +48,12 @@ while [ $# -gt 0 ]; do
     --set) sets+=("${2:?--set needs section.field=value}"); shift 2 ;;
     --no-build) build=0; shift ;;
     --debug) profile=debug; shift ;;
-    -h|--help) sed -n '2,13p' "$0"; exit 0 ;;
+    --metrics-port) metrics_port=${2:?--metrics-port needs a port}; shift 2 ;;
+    --no-metrics) metrics=0; shift ;;
+    --prometheus) prometheus=1; shift ;;
+    --prometheus-port) prometheus_port=${2:?--prometheus-port needs a port}; shift 2 ;;
+    --scrape-interval) scrape_interval=${2:?--scrape-interval needs a duration such as 1s}; shift 2 ;;
+    -h|--help) sed -n '2,22p' "$0"; exit 0 ;;
     *) die "unknown argument: $1 (see --help)" ;;
   esac
 done
@@ -66,6 +87,27 @@ fi
 case "$actors" in ''|*[!0-9]*) die "--actors must be a positive integer, got '$actors'" ;; esac
 [ "$actors" -ge 1 ] || die "--actors must be at least 1"
 
+# Metrics ports and the Prometheus binary, checked before anything starts.
+port_busy() { (exec 3<>"/dev/tcp/127.0.0.1/$1") 2>/dev/null; }
+check_port() { # port what
+  case "$1" in ''|*[!0-9]*) die "$2 must be a port number, got '$1'" ;; esac
+  [ "$1" -ge 1 ] && [ "$1" -le 65535 ] || die "$2 must be in [1, 65535], got $1"
+  ! port_busy "$1" || die "$2 $1 is in use on 127.0.0.1 (pick another with --metrics-port / --prometheus-port)"
+}
+[ "$prometheus" = 0 ] || [ "$metrics" = 1 ] || die "--prometheus needs metrics (drop --no-metrics)"
+case "$scrape_interval" in [1-9]*[smh]) ;; *) die "--scrape-interval must be a duration such as 1s or 15s, got '$scrape_interval'" ;; esac
+if [ "$metrics" = 1 ]; then
+  case "$metrics_port" in ''|*[!0-9]*) die "--metrics-port must be a port number, got '$metrics_port'" ;; esac
+  for ((p = metrics_port; p < metrics_port + actors + 2; p++)); do check_port "$p" "metrics port"; done
+fi
+if [ "$prometheus" = 1 ]; then
+  prometheus_bin=${PROMETHEUS:-$(command -v prometheus || true)}
+  [ -n "$prometheus_bin" ] || { [ -x /usr/bin/prometheus ] && prometheus_bin=/usr/bin/prometheus; }
+  [ -n "$prometheus_bin" ] && [ -x "$prometheus_bin" ] ||
+    die "--prometheus: no prometheus binary found (install it: apt-get install prometheus; or set PROMETHEUS=/path/to/prometheus)"
+  check_port "$prometheus_port" "--prometheus-port"
+fi
+
 # The run directory and the run's own shared-memory prefix.
 if [ -z "$run_dir" ]; then
   [ "$resume" = 0 ] || die "--resume needs --run-dir (the run to continue)"
@@ -78,6 +120,29 @@ printf '%s\n' "${sets[@]+"${sets[@]}"}" > "$run_dir/overrides.txt"
 prefix="explore-$$-$(date +%s)"
 common=(--config "$config" --set "run.service_prefix=\"$prefix\"" --set "run.actors_max=$((actors + 1))")
 for s in "${sets[@]+"${sets[@]}"}"; do common+=(--set "$s"); done
+# local.sh owns the metrics ports: its own --set come last and win over the config's.
+metrics_sets=()
+if [ "$metrics" = 1 ]; then
+  metrics_sets=(--set "replay.metrics_address=\"127.0.0.1:$metrics_port\""
+    --set "learner.metrics_address=\"127.0.0.1:$((metrics_port + 1))\""
+    --set "actor.metrics_address=\"127.0.0.1:$((metrics_port + 2))\"")
+  run_name=$(basename "$run_dir")
+  {
+    echo "["
+    printf '  {"targets": ["127.0.0.1:%s"], "labels": {"role": "replay", "run": "%s"}},\n' "$metrics_port" "$run_name"
+    printf '  {"targets": ["127.0.0.1:%s"], "labels": {"role": "learner", "run": "%s"}}' "$((metrics_port + 1))" "$run_name"
+    for ((a = 0; a < actors; a++)); do
+      printf ',\n  {"targets": ["127.0.0.1:%s"], "labels": {"role": "actor", "actor": "%s", "run": "%s"}}' \
+        "$((metrics_port + 2 + a))" "$a" "$run_name"
+    done
+    printf '\n]\n'
+  } > "$run_dir/prometheus-targets.json.tmp"
+  mv "$run_dir/prometheus-targets.json.tmp" "$run_dir/prometheus-targets.json"
+  sed -e "s|^\( *- \)prometheus-targets\.json\$|\1$run_dir/prometheus-targets.json|" \
+    -e "s|^\( *\)\(scrape_interval\|evaluation_interval\): .*|\1\2: $scrape_interval|" \
+    "$root/deploy/prometheus.yml" > "$run_dir/prometheus.yml"
+fi
+common+=("${metrics_sets[@]+"${metrics_sets[@]}"}")
 
 pids=()
 names=()
@@ -104,6 +169,9 @@ stop_all() {
   done
   for i in "${!names[@]}"; do
     if [ "${names[$i]}" = replay ]; then stop_one "${pids[$i]}" replay 10; fi
+  done
+  for i in "${!names[@]}"; do
+    if [ "${names[$i]}" = prometheus ]; then stop_one "${pids[$i]}" prometheus 10; fi
   done
   return 0
   # Shared memory: every process removes its own on a clean exit (SIGTERM). What a killed
@@ -149,18 +217,34 @@ setting() { # section key default: from --set overrides, else the config file
 replay_address=$(setting run replay_address 127.0.0.1:50061)
 learner_address=$(setting run learner_address 127.0.0.1:50062)
 
+if [ "$prometheus" = 1 ]; then
+  mkdir -p "$run_dir/prometheus"
+  start prometheus "$prometheus_bin" --config.file="$run_dir/prometheus.yml" \
+    --storage.tsdb.path="$run_dir/prometheus" --web.listen-address="127.0.0.1:$prometheus_port"
+  wait_port prometheus "${pids[0]}" "127.0.0.1:$prometheus_port"
+fi
 start replay "$bin/replay" "${common[@]}" --run-dir "$run_dir"
-wait_port replay "${pids[0]}" "$replay_address"
+wait_port replay "${pids[-1]}" "$replay_address"
 learner_args=("${common[@]}" --run-dir "$run_dir")
 [ "$resume" = 1 ] && learner_args+=(--resume)
 start learner "$bin/learner" "${learner_args[@]}"
-wait_port learner "${pids[1]}" "$learner_address"
+wait_port learner "${pids[-1]}" "$learner_address"
+learner_pid=${pids[-1]}
 for ((a = 0; a < actors; a++)); do
   start "actor-$a" "$bin/actor" "${common[@]}" --run-dir "$run_dir" --actor-id "$a"
 done
 sleep 0.5
 for i in "${!names[@]}"; do alive "${pids[$i]}" || failed_start "${names[$i]}"; done
 
+metrics_lines() {
+  if [ "$metrics" = 0 ]; then echo "  metrics      off (--no-metrics)"; return; fi
+  echo "  metrics      replay http://127.0.0.1:$metrics_port/metrics  learner http://127.0.0.1:$((metrics_port + 1))/metrics"
+  echo "               actors http://127.0.0.1:$((metrics_port + 2))/metrics .. http://127.0.0.1:$((metrics_port + 1 + actors))/metrics (actor i on port $((metrics_port + 2)) + i)"
+  echo "  targets      $run_dir/prometheus-targets.json (file_sd; prometheus --config.file=$run_dir/prometheus.yml)"
+  if [ "$prometheus" = 1 ]; then
+    echo "  prometheus   http://127.0.0.1:$prometheus_port  (data $run_dir/prometheus, log $run_dir/logs/prometheus.log)"
+  fi
+}
 cat <<TXT
 local.sh: running $actors actor(s) on $cores core(s); shared-memory prefix $prefix
   run dir      $run_dir
@@ -168,11 +252,11 @@ local.sh: running $actors actor(s) on $cores core(s); shared-memory prefix $pref
   checkpoints  $run_dir/checkpoints
   episodes     $run_dir/episodes.csv
   replay gRPC  $replay_address    learner gRPC $learner_address
+$(metrics_lines)
   pids         $(for i in "${!names[@]}"; do printf '%s=%s ' "${names[$i]}" "${pids[$i]}"; done)
 TXT
 
 # Wait for the learner to finish; report actors that die on the way.
-learner_pid=${pids[1]}
 declare -A reported=()
 while alive "$learner_pid"; do
   for i in "${!names[@]}"; do

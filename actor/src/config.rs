@@ -31,9 +31,14 @@ pub struct ActorConfig {
 
 /// Checks that the agent's observation and action bounds are the simulator's.
 pub fn check_agent_matches_sim(file: &str, agent: &AgentConfig, sim: &SimConfig) -> Result<()> {
-    let beams = sim.laser.beams as usize;
-    if agent.obs_dim != beams {
-        bail!("{file}: agent.obs_dim ({}) must equal laser.beams ({beams})", agent.obs_dim);
+    let dim = sim.observation_dim();
+    if agent.obs_dim != dim {
+        bail!(
+            "{file}: agent.obs_dim ({}) must equal the observation size ({dim}: laser.beams {} + {} frontier features)",
+            agent.obs_dim,
+            sim.laser.beams,
+            dim - sim.laser.beams as usize
+        );
     }
     let pairs = [
         ("agent.v_min_m_per_s", agent.v_min_m_per_s as f64, "robot.v_min_mps", sim.robot.v_min_mps),
@@ -70,6 +75,7 @@ impl ActorConfig {
         if actor_id >= run.actors_max {
             bail!("{}: actor id {actor_id} must be below run.actors_max ({})", file.file, run.actors_max);
         }
+        actor.metrics_address_for(actor_id).map_err(|e| file.invalid(e))?;
         let base_dir = path.parent().unwrap_or(Path::new(".")).to_path_buf();
         Ok(Self { actor_id, run, actor, replay, agent, noise, sim, base_dir })
     }

@@ -7,6 +7,8 @@
 //! handlers. The latest weights wait in a one-slot mailbox (latest wins) until the next tick.
 
 pub mod config;
+pub mod metrics;
+pub mod recordings;
 pub mod weights;
 
 use anyhow::{bail, Context, Result};
@@ -67,7 +69,9 @@ impl ActorSummary {
 }
 
 /// The seed of episode `episode` of env `env` of actor `actor` in a run seeded `run_seed`
-/// (SplitMix64 of the parts: distinct streams, same seeds on a rerun).
+/// (SplitMix64 of the parts: distinct streams, same seeds on a rerun). The top bit is always
+/// clear: seeds with it set ([`sim::HELD_OUT_SEED_BIT`]) are the evaluation's held-out maps,
+/// which training therefore never sees.
 pub fn episode_seed(run_seed: u64, actor: u32, env: u32, episode: u64) -> u64 {
     let mut z = run_seed
         ^ (actor as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15)
@@ -75,7 +79,7 @@ pub fn episode_seed(run_seed: u64, actor: u32, env: u32, episode: u64) -> u64 {
         ^ episode.wrapping_mul(0x1656_67B1_9E37_79F9);
     z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
     z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-    z ^ (z >> 31)
+    (z ^ (z >> 31)) & !sim::HELD_OUT_SEED_BIT
 }
 
 fn end_code(end: Option<EndReason>) -> u32 {
@@ -109,6 +113,11 @@ pub fn run(config: ActorConfig, run_dir: PathBuf, stop: Arc<AtomicBool>) -> Resu
         envs.push(env);
     }
     let mut batch = BatchEnv::new(envs, config.actor.step_threads as usize)?;
+    // Episode recordings (None when off): env 0's episode 0 may be the first.
+    let mut episode_recordings = recordings::Recordings::new(&config, &run_dir)?;
+    if let Some(r) = episode_recordings.as_mut() {
+        r.episode_started(0, &batch.envs()[0], 0, episode_seed(config.run.seed, actor_id, 0, 0), 0);
+    }
 
     // The policy and the noise.
     let mut policy = config.initial_policy();
@@ -142,6 +151,7 @@ pub fn run(config: ActorConfig, run_dir: PathBuf, stop: Arc<AtomicBool>) -> Resu
     let subscription = weights::spawn_subscription(&config, mailbox.clone(), stop.clone())?;
 
     let mut summary = ActorSummary::default();
+    let metrics = metrics::ActorMetrics::register();
     let mut observations = vec![0.0f32; k * obs_dim];
     let mut actions = vec![0.0f32; k * 2];
     let mut env_actions = vec![[0.0f32; 2]; k];
@@ -164,10 +174,12 @@ pub fn run(config: ActorConfig, run_dir: PathBuf, stop: Arc<AtomicBool>) -> Resu
             match policy.load_weights(&frame) {
                 Ok(version) => {
                     have_weights = true;
+                    metrics.on_weights(Some(version));
                     tracing::debug!(actor_id, version, "weights swapped in");
                 }
                 Err(error) => {
                     summary.weights_rejected += 1;
+                    metrics.on_weights(None);
                     tracing::warn!(actor_id, %error, "weights rejected; keeping policy v{}", policy.version());
                 }
             }
@@ -194,9 +206,14 @@ pub fn run(config: ActorConfig, run_dir: PathBuf, stop: Arc<AtomicBool>) -> Resu
             *slot = [a[0], a[1]];
         }
         batch.step(&env_actions, &mut outcomes);
+        if let (Some(r), Ok(outcome)) = (episode_recordings.as_mut(), &outcomes[recordings::RECORDED_ENV]) {
+            let e = recordings::RECORDED_ENV;
+            r.stepped(e, &batch.envs()[e], env_actions[e], outcome);
+        }
 
         // Records, checked where written.
         let mut count = 0;
+        let invalid_before = summary.transitions_invalid;
         for env_id in 0..k {
             let outcome = match &outcomes[env_id] {
                 Ok(outcome) => *outcome,
@@ -232,13 +249,17 @@ pub fn run(config: ActorConfig, run_dir: PathBuf, stop: Arc<AtomicBool>) -> Resu
                 sequence += 1;
             }
         }
+        let mut dropped = 0;
         if count > 0 {
             let sample = publisher.loan_slice_uninit(count).map_err(|e| anyhow::anyhow!("loan: {e:?}"))?;
             let sample = sample.write_from_slice(&records_out[..count]);
-            sample.send().map_err(|e| anyhow::anyhow!("send: {e:?}"))?;
+            let receivers = sample.send().map_err(|e| anyhow::anyhow!("send: {e:?}"))?;
+            dropped = if receivers == 0 { count as u64 } else { 0 };
             summary.transitions_published += count as u64;
             summary.max_published_policy_version = summary.max_published_policy_version.max(version);
         }
+
+        metrics.on_tick(k as u64, count as u64, summary.transitions_invalid - invalid_before, dropped);
 
         // Episode ends: a summary each, then a new episode with a fresh seed.
         let episodes_before = summary.episodes;
@@ -262,11 +283,15 @@ pub fn run(config: ActorConfig, run_dir: PathBuf, stop: Arc<AtomicBool>) -> Resu
                 reserved: 0,
             };
             let _ = episode_publisher.send_copy(episode);
+            metrics.on_episode(episode.end_reason, episode.episode_return, episode.coverage);
             summary.episodes += 1;
             episode_counters[env_id] += 1;
             noises[env_id].reset();
             let seed = episode_seed(config.run.seed, actor_id, env_id as u32, episode_counters[env_id]);
             batch.envs_mut()[env_id].reset(seed, &start).with_context(|| format!("env {env_id}: reset"))?;
+            if let Some(r) = episode_recordings.as_mut() {
+                r.episode_started(env_id, &batch.envs()[env_id], episode_counters[env_id], seed, version);
+            }
         }
         // One wake-up per tick, after both the transitions and the episode summaries are out.
         if count > 0 || summary.episodes > episodes_before {
@@ -276,6 +301,9 @@ pub fn run(config: ActorConfig, run_dir: PathBuf, stop: Arc<AtomicBool>) -> Resu
             std::thread::sleep(tick_sleep);
         }
     };
+    if let Some(r) = episode_recordings.as_mut() {
+        r.close(); // an episode cut by the stop: finished, its metadata says where it stopped
+    }
     summary.policy_version = if have_weights { policy.version() } else { 0 };
     summary.broadcast_latency_us = mailbox.latency_percentiles_us();
     stop.store(true, Ordering::Relaxed);

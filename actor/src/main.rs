@@ -28,8 +28,14 @@ fn main() {
         .with_writer(std::io::stderr)
         .init();
     let cli = Cli::parse();
-    let result = actor::config::ActorConfig::load(&cli.config, &cli.sets, cli.actor_id)
-        .and_then(|config| actor::run(config, cli.run_dir.clone(), Arc::new(AtomicBool::new(false))));
+    let result = actor::config::ActorConfig::load(&cli.config, &cli.sets, cli.actor_id).and_then(|config| {
+        // Metrics first: the loop's handles bind to the installed exporter.
+        if let Some(address) = config.actor.metrics_address_for(config.actor_id)? {
+            actor::metrics::install(address, config.actor_id)?;
+            tracing::info!(actor_id = config.actor_id, %address, "serving Prometheus metrics");
+        }
+        actor::run(config, cli.run_dir.clone(), Arc::new(AtomicBool::new(false)))
+    });
     if let Err(error) = result {
         eprintln!("error: {error:#}");
         std::process::exit(1);

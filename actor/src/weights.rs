@@ -12,7 +12,7 @@ use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
 /// One slot holding the newest weight frame not yet taken.
-#[derive(Debug, Clone, Default)]
+#[derive(Clone)]
 pub struct Mailbox {
     slot: Arc<Mutex<Option<Vec<u8>>>>,
     /// Newest version put in the mailbox (0 = none yet).
@@ -20,6 +20,26 @@ pub struct Mailbox {
     /// Broadcast latencies (learner publication to receipt here), microseconds; the first
     /// `LATENCIES_MAX` only.
     latencies_us: Arc<Mutex<Vec<u64>>>,
+    /// `explore_actor_broadcast_latency_seconds`.
+    latency_histogram: metrics::Histogram,
+}
+
+impl Default for Mailbox {
+    /// An empty mailbox; registers the latency histogram (create it after the exporter).
+    fn default() -> Self {
+        Self {
+            slot: Arc::default(),
+            newest: Arc::default(),
+            latencies_us: Arc::default(),
+            latency_histogram: metrics::histogram!(crate::metrics::BROADCAST_LATENCY_SECONDS),
+        }
+    }
+}
+
+impl std::fmt::Debug for Mailbox {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Mailbox").field("newest", &self.newest_version()).finish_non_exhaustive()
+    }
 }
 
 /// Broadcast latencies kept per actor (a bound).
@@ -32,6 +52,7 @@ impl Mailbox {
         let now_ns =
             std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_nanos() as i64);
         if published_unix_ns > 0 && now_ns >= published_unix_ns {
+            self.latency_histogram.record((now_ns - published_unix_ns) as f64 * 1e-9);
             let mut latencies = self.latencies_us.lock().expect("latency lock");
             if latencies.len() < LATENCIES_MAX {
                 latencies.push(((now_ns - published_unix_ns) / 1000) as u64);
@@ -86,8 +107,16 @@ pub fn spawn_subscription(
                 stopper.store(true, Ordering::Relaxed);
             });
             let mut backoff = backoff_initial;
+            let mut streams_opened = 0u64;
+            let reconnects = metrics::counter!(crate::metrics::WEIGHT_STREAM_RECONNECTS_TOTAL);
             while !stop.load(Ordering::Relaxed) {
-                let result = subscribe_once(&address, actor_id, message_bytes_max, &mailbox, &stop).await;
+                let result = subscribe_once(&address, actor_id, message_bytes_max, &mailbox, &stop, &mut || {
+                    streams_opened += 1;
+                    if streams_opened > 1 {
+                        reconnects.increment(1);
+                    }
+                })
+                .await;
                 if stop.load(Ordering::Relaxed) {
                     break;
                 }
@@ -108,12 +137,14 @@ pub fn spawn_subscription(
 }
 
 /// One subscription: connect, stream until it breaks or `stop`. `Ok(true)` if weights arrived.
+/// `opened` is called once the stream is open.
 async fn subscribe_once(
     address: &str,
     actor_id: u32,
     message_bytes_max: usize,
     mailbox: &Mailbox,
     stop: &AtomicBool,
+    opened: &mut (dyn FnMut() + Send),
 ) -> Result<bool> {
     let channel = tonic::transport::Endpoint::from_shared(address.to_string())?
         .connect_timeout(Duration::from_secs(2))
@@ -122,6 +153,7 @@ async fn subscribe_once(
     let mut client = LearnerClient::new(channel).max_decoding_message_size(message_bytes_max);
     let request = WeightsRequest { actor_id, have_version: mailbox.newest_version() };
     let mut stream = client.subscribe_weights(request).await?.into_inner();
+    opened();
     let mut received = false;
     loop {
         let next = tokio::time::timeout(Duration::from_millis(200), stream.message()).await;

@@ -6,6 +6,7 @@
 
 pub mod figures;
 pub mod policy;
+pub mod report;
 
 use serde::Serialize;
 use sim::config::SimConfig;
@@ -80,34 +81,24 @@ impl EpisodeResult {
 
 /// Runs one episode of `controller` to its end. Errors only when the spec is unusable (a start
 /// in collision, say); the controller cannot make it fail (its actions are clamped).
-pub fn run_episode(config: &SimConfig, spec: &EpisodeSpec, controller: &mut dyn Explorer) -> anyhow::Result<EpisodeResult> {
+pub fn run_episode(
+    config: &SimConfig,
+    spec: &EpisodeSpec,
+    controller: &mut dyn Explorer,
+) -> anyhow::Result<EpisodeResult> {
     let mut env = Env::new(config, spec.source.clone())?;
-    env.reset(spec.seed, &spec.start)?;
-    controller.reset(&env, spec.seed);
-    let start = *env.pose();
     let (mut to_90, mut to_99) = (None, None);
-    if env.coverage() >= 0.9 {
-        to_90 = Some(0);
-    }
-    if env.coverage() >= 0.99 {
-        to_99 = Some(0);
-    }
-    // Bounded by the step budget: every step ends the episode or counts towards it.
-    while env.episode().end.is_none() {
-        let action = controller.act(&env);
-        let action = if action.iter().all(|a| a.is_finite()) { action } else { [0.0, 0.0] };
-        let outcome = env.step(action)?;
+    let stats = sim::explore::run_episode_with(&mut env, spec.seed, &spec.start, controller, |_, outcome| {
         if to_90.is_none() && outcome.info.coverage >= 0.9 {
             to_90 = Some(outcome.info.step_index);
         }
         if to_99.is_none() && outcome.info.coverage >= 0.99 {
             to_99 = Some(outcome.info.step_index);
         }
-    }
-    let stats = env.episode().clone();
-    let figure_png = spec.figure.then(|| {
-        sim::render::render_png(&env.world().truth, Some(env.occupancy()), env.path(), 3)
-    });
+    })?;
+    let start = env.path()[0];
+    let figure_png =
+        spec.figure.then(|| sim::render::render_png(&env.world().truth, Some(env.occupancy()), env.path(), 3));
     Ok(EpisodeResult {
         group: spec.group.clone(),
         map: spec.map.clone(),
@@ -139,7 +130,7 @@ pub fn paper_start(map: &str) -> Option<Pose> {
 }
 
 /// Aggregates of one map group.
-#[derive(Debug, Clone, Serialize, PartialEq)]
+#[derive(Debug, Clone, Serialize, serde::Deserialize, PartialEq)]
 pub struct GroupSummary {
     /// The group.
     pub group: String,
@@ -157,7 +148,7 @@ pub struct GroupSummary {
     pub distance_mean_m: f64,
     /// Share of episodes with a collision, 0..1.
     pub collision_rate: f64,
-    /// Coverage points (percent) per metre driven, mean over episodes.
+    /// Coverage points (percent) per metre driven: mean coverage over mean metres.
     pub coverage_pct_per_m: f64,
     /// Share of episodes that reached 99 %.
     pub reached_99: f64,
@@ -194,7 +185,7 @@ pub fn summarize(results: &[EpisodeResult]) -> Vec<GroupSummary> {
                 steps_mean: mean(&|r| r.steps as f64),
                 distance_mean_m: mean(&|r| r.distance_m),
                 collision_rate: mean(&|r| r.collided() as u8 as f64),
-                coverage_pct_per_m: mean(&|r| 100.0 * r.coverage / r.distance_m.max(1e-9)),
+                coverage_pct_per_m: 100.0 * mean(&|r| r.coverage) / mean(&|r| r.distance_m).max(1e-9),
                 reached_99: mean(&|r| (r.steps_to_99.is_some()) as u8 as f64),
                 steps_to_90_mean: mean_some(&|r| r.steps_to_90),
                 steps_to_99_mean: mean_some(&|r| r.steps_to_99),

@@ -40,6 +40,13 @@ enum Command {
         #[arg(long, default_value_t = 50)]
         window: usize,
     },
+    /// Prints a markdown table from `eval run --out` folders: one row per folder, the map groups
+    /// as columns. A `training_s` file in a folder adds the training wall time.
+    Report {
+        /// Row label and folder, as LABEL=DIR.
+        #[arg(required = true)]
+        rows: Vec<String>,
+    },
 }
 
 #[derive(clap::Args)]
@@ -95,6 +102,15 @@ struct RunArgs {
 fn main() -> Result<()> {
     match Cli::parse().command {
         Command::Run(args) => run(args),
+        Command::Report { rows } => {
+            let mut parsed = Vec::new();
+            for row in &rows {
+                let (label, dir) = row.split_once('=').with_context(|| format!("{row}: expected LABEL=DIR"))?;
+                parsed.push((label.to_string(), PathBuf::from(dir)));
+            }
+            print!("{}", eval::report::markdown(&parsed)?);
+            Ok(())
+        }
         Command::Curve { episodes, out, window } => {
             let points = figures::read_training_episodes(&episodes)?;
             let png = figures::training_curve_png(&points, window)?;
@@ -178,7 +194,8 @@ fn specs(args: &RunArgs, config: &SimConfig, base_dir: &Path) -> Result<Vec<Epis
 
 fn run(args: RunArgs) -> Result<()> {
     let learned = args.run.is_some() || args.checkpoint.is_some();
-    let controller = args.controller.clone().unwrap_or_else(|| if learned { "ddpg".into() } else { "frontier-nearest".into() });
+    let controller =
+        args.controller.clone().unwrap_or_else(|| if learned { "ddpg".into() } else { "frontier-nearest".into() });
     if controller == "ddpg" && !learned {
         bail!("--controller ddpg needs --run <dir> or --checkpoint <file>");
     }
@@ -201,7 +218,8 @@ fn run(args: RunArgs) -> Result<()> {
     } else {
         let path = args.config.clone().unwrap_or_else(|| PathBuf::from("configs/default.toml"));
         let file = proto::runfile::RunFile::load(&path, &args.sets)?;
-        let sim = SimConfig::from_toml_str(&file.to_toml(), &path.display().to_string(), proto::sections::ALL_SECTIONS)?;
+        let sim =
+            SimConfig::from_toml_str(&file.to_toml(), &path.display().to_string(), proto::sections::ALL_SECTIONS)?;
         (sim, path.parent().unwrap_or(Path::new(".")).to_path_buf(), None)
     };
     let specs = specs(&args, &sim_config, &base_dir)?;

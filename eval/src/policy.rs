@@ -2,41 +2,13 @@
 //! exploration noise on the env's observation.
 
 use anyhow::{bail, Context, Result};
-use ddpg::{Agent, AgentConfig, NoiseConfig, Policy};
+use ddpg::{Agent, AgentConfig, NoiseConfig};
 use proto::runfile::RunFile;
 use sim::config::SimConfig;
-use sim::env::Env;
-use sim::explore::Explorer;
 use std::path::{Path, PathBuf};
 
-/// The deterministic policy mu(s) of a checkpoint.
-#[derive(Debug, Clone)]
-pub struct LearnedPolicy {
-    policy: Policy,
-    action: [f32; 2],
-}
-
-impl LearnedPolicy {
-    /// Wraps a policy.
-    pub fn new(policy: Policy) -> Self {
-        Self { policy, action: [0.0; 2] }
-    }
-    /// The policy version (learner updates) of its weights.
-    pub fn version(&self) -> u64 {
-        self.policy.version()
-    }
-}
-
-impl Explorer for LearnedPolicy {
-    fn name(&self) -> &'static str {
-        "ddpg"
-    }
-    fn reset(&mut self, _env: &Env, _seed: u64) {}
-    fn act(&mut self, env: &Env) -> [f32; 2] {
-        self.policy.act(env.observation(), 1, &mut self.action);
-        self.action
-    }
-}
+/// The deterministic policy mu(s) of a checkpoint (shared with the learner's validation).
+pub use learner::validate::PolicyController as LearnedPolicy;
 
 /// A checkpoint and the run configuration it was trained with.
 #[derive(Debug, Clone)]
@@ -51,25 +23,33 @@ pub struct LoadedRun {
     pub policy: LearnedPolicy,
 }
 
-/// Loads a learner checkpoint (`checkpoint`, or the newest under `<run_dir>/checkpoints`) with the
+/// Loads a learner checkpoint (`checkpoint`, else the best validated one under `<run_dir>/best`,
+/// else the newest under `<run_dir>/checkpoints`) with the
 /// configuration of its run: `config` if given, else `<run_dir>/learner-config.toml` (the resolved
 /// file the learner wrote), else the folder above the checkpoint's.
-pub fn load(run_dir: Option<&Path>, checkpoint: Option<&Path>, config: Option<&Path>, overrides: &[String]) -> Result<LoadedRun> {
+pub fn load(
+    run_dir: Option<&Path>,
+    checkpoint: Option<&Path>,
+    config: Option<&Path>,
+    overrides: &[String],
+) -> Result<LoadedRun> {
     let (checkpoint_path, checkpoint) = match (checkpoint, run_dir) {
         (Some(path), _) => (path.to_path_buf(), learner::checkpoint::read_checkpoint(path)?),
+        (None, Some(dir)) if dir.join("best").is_dir() => {
+            learner::checkpoint::read_newest_checkpoint(&dir.join("best"))?
+        }
         (None, Some(dir)) => learner::checkpoint::read_newest_checkpoint(&dir.join("checkpoints"))?,
         (None, None) => bail!("a learned policy needs --run <dir> or --checkpoint <file>"),
     };
-    let guessed_dir = run_dir.map(Path::to_path_buf).or_else(|| {
-        checkpoint_path.parent().and_then(Path::parent).map(Path::to_path_buf)
-    });
+    let guessed_dir = run_dir
+        .map(Path::to_path_buf)
+        .or_else(|| checkpoint_path.parent().and_then(Path::parent).map(Path::to_path_buf));
     let config_file = match (config, &guessed_dir) {
         (Some(c), _) => c.to_path_buf(),
         (None, Some(dir)) if dir.join("learner-config.toml").is_file() => dir.join("learner-config.toml"),
-        _ => bail!(
-            "no configuration for checkpoint {}: pass --config (the run's TOML file)",
-            checkpoint_path.display()
-        ),
+        _ => {
+            bail!("no configuration for checkpoint {}: pass --config (the run's TOML file)", checkpoint_path.display())
+        }
     };
     let run_file = RunFile::load(&config_file, overrides)?;
     let agent: AgentConfig = run_file.section("agent")?;
@@ -84,8 +64,9 @@ pub fn load(run_dir: Option<&Path>, checkpoint: Option<&Path>, config: Option<&P
             sim.observation_dim()
         );
     }
-    let agent = Agent::from_checkpoint_bytes(&agent, &noise, &checkpoint.agent)
-        .with_context(|| format!("checkpoint {} does not match {}", checkpoint_path.display(), config_file.display()))?;
+    let agent = Agent::from_checkpoint_bytes(&agent, &noise, &checkpoint.agent).with_context(|| {
+        format!("checkpoint {} does not match {}", checkpoint_path.display(), config_file.display())
+    })?;
     Ok(LoadedRun {
         resolved_toml,
         config_file,

@@ -1,1 +1,210 @@
+//! Evaluation: episode bookkeeping against scripted controllers, aggregates, figures and the CLI.
 
+use eval::{figures, run_episode, summarize, EpisodeSpec};
+use sim::config::SimConfig;
+use sim::env::{Env, MapSource, Start, World};
+use sim::explore::Explorer;
+use sim::grid::GroundTruth;
+use sim::robot::pose;
+use std::process::Command;
+
+/// A `w x h` metre room inside 0.2 m walls, 0.1 m cells, origin at the inner corner.
+fn room(w: f64, h: f64) -> GroundTruth {
+    let (cw, ch) = ((w / 0.1).round() as usize + 4, (h / 0.1).round() as usize + 4);
+    let occupied =
+        (0..cw * ch).map(|i| (i % cw) < 2 || (i / cw) < 2 || (i % cw) >= cw - 2 || (i / cw) >= ch - 2).collect();
+    GroundTruth::new("room", cw, ch, 0.1, [-0.2, -0.2], occupied).unwrap()
+}
+
+/// Turns on the spot at full rate.
+struct Spin;
+impl Explorer for Spin {
+    fn name(&self) -> &'static str {
+        "spin"
+    }
+    fn reset(&mut self, _: &Env, _: u64) {}
+    fn act(&mut self, env: &Env) -> [f32; 2] {
+        [0.0, env.config().robot.w_max_radps as f32]
+    }
+}
+
+/// Does nothing: bumped after `bump_identical_poses` periods.
+struct Still;
+impl Explorer for Still {
+    fn name(&self) -> &'static str {
+        "still"
+    }
+    fn reset(&mut self, _: &Env, _: u64) {}
+    fn act(&mut self, _: &Env) -> [f32; 2] {
+        [0.0, 0.0]
+    }
+}
+
+fn spec(truth: GroundTruth, config: &SimConfig, x: f64, y: f64, figure: bool) -> EpisodeSpec {
+    EpisodeSpec {
+        group: "room".into(),
+        map: "room".into(),
+        source: MapSource::Fixed(World::new(truth, config.robot.radius_m)),
+        start_label: "fixed".into(),
+        start: Start::Pose(pose(x, y, 0.0)),
+        seed: 3,
+        figure,
+    }
+}
+
+#[test]
+fn spinning_in_a_room_within_laser_range_sees_all_of_it() {
+    // 2 x 2 m: every free cell is within 4.095 m of the centre. The laser covers 240 degrees, so
+    // the blind 120 degrees need 120 / (0.4 rad/s * 1 s) = 5.2 -> 6 turns; at step 0 it has not
+    // turned yet.
+    let config = SimConfig::default();
+    let result = run_episode(&config, &spec(room(2.0, 2.0), &config, 1.0, 1.0, true), &mut Spin).unwrap();
+    assert_eq!(result.end, "explored");
+    assert!(result.coverage >= 0.99, "{}", result.coverage);
+    assert_eq!(result.distance_m, 0.0);
+    assert_eq!(result.collisions, 0);
+    assert!(!result.collided());
+    let t99 = result.steps_to_99.expect("reached 99 %");
+    assert!((3..=6).contains(&t99), "steps to 99 %: {t99}");
+    assert_eq!(t99, result.steps, "the explored rule ends the episode at 99 %");
+    assert!(result.steps_to_90.unwrap() <= t99);
+    let png = result.figure_png.expect("figure asked for");
+    assert_eq!(&png[1..4], b"PNG");
+}
+
+#[test]
+fn standing_still_is_a_bump_and_counts_as_a_collision() {
+    let config = SimConfig::default();
+    let result = run_episode(&config, &spec(room(8.0, 6.0), &config, 4.0, 3.0, false), &mut Still).unwrap();
+    assert_eq!(result.end, "bumped");
+    assert_eq!(result.steps, config.episode.bump_identical_poses - 1);
+    assert!(result.collided());
+    assert!(result.coverage < 0.9);
+    assert_eq!(result.steps_to_99, None);
+    assert!(result.figure_png.is_none());
+}
+
+#[test]
+fn episode_numbers_equal_stepping_the_env_by_hand() {
+    let config = SimConfig::default();
+    let truth = room(6.0, 4.0);
+    let s = spec(truth.clone(), &config, 3.0, 2.0, false);
+    let mut explorer = sim::explore::RandomWalk::default();
+    let result = run_episode(&config, &s, &mut explorer).unwrap();
+    let mut env = Env::with_map(&config, truth);
+    env.reset(s.seed, &s.start).unwrap();
+    let mut explorer = sim::explore::RandomWalk::default();
+    explorer.reset(&env, s.seed);
+    let mut total = 0.0;
+    while env.episode().end.is_none() {
+        total += env.step(explorer.act(&env)).unwrap().reward;
+    }
+    assert_eq!(result.steps, env.episode().steps);
+    assert!((result.return_sum - total).abs() < 1e-9);
+    assert_eq!(result.coverage, env.coverage());
+    assert_eq!(result.distance_m, env.episode().distance_m);
+}
+
+#[test]
+fn summaries_aggregate_per_group() {
+    let config = SimConfig::default();
+    let a = run_episode(&config, &spec(room(2.0, 2.0), &config, 1.0, 1.0, false), &mut Spin).unwrap();
+    let b = run_episode(&config, &spec(room(8.0, 6.0), &config, 4.0, 3.0, false), &mut Still).unwrap();
+    let s = summarize(&[a.clone(), b.clone()]);
+    assert_eq!(s.len(), 1);
+    let g = &s[0];
+    assert_eq!(g.episodes, 2);
+    assert!((g.coverage_mean - 0.5 * (a.coverage + b.coverage)).abs() < 1e-12);
+    assert_eq!(g.coverage_worst, b.coverage);
+    assert_eq!(g.collision_rate, 0.5);
+    assert_eq!(g.reached_99, 0.5);
+    assert_eq!(g.steps_to_99_mean, Some(a.steps_to_99.unwrap() as f64));
+    let table = eval::summary_table("x", &s);
+    assert!(table.contains("room") && table.contains("50.0%"), "{table}");
+    let csv = eval::episodes_csv(&[a, b]);
+    assert_eq!(csv.lines().count(), 3);
+}
+
+#[test]
+fn training_curve_is_a_png_of_the_right_size() {
+    let episodes: Vec<(f64, f64)> = (0..120).map(|i| (i as f64 * 0.5 - 10.0, (i as f64 / 120.0).min(1.0))).collect();
+    let png = figures::training_curve_png(&episodes, 50).unwrap();
+    let decoder = png::Decoder::new(std::io::Cursor::new(&png));
+    let reader = decoder.read_info().unwrap();
+    assert_eq!((reader.info().width, reader.info().height), (900, 600));
+    assert!(figures::training_curve_png(&[], 50).is_err());
+    let avg = figures::moving_average(&[1.0, 2.0, 3.0, 4.0], 2);
+    assert_eq!(avg, vec![1.0, 1.5, 2.5, 3.5]);
+}
+
+fn eval_bin() -> Command {
+    let mut c = Command::new(env!("CARGO_BIN_EXE_eval"));
+    c.current_dir(concat!(env!("CARGO_MANIFEST_DIR"), "/.."));
+    c
+}
+
+#[test]
+fn cli_writes_tables_files_and_figures() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("random");
+    let run = eval_bin()
+        .args(["run", "--controller", "random", "--maps", "simple,heldout", "--heldout", "1", "--episodes", "1"])
+        .args(["--set", "episode.max_steps=40", "--quiet", "--out"])
+        .arg(&out)
+        .output()
+        .unwrap();
+    assert!(run.status.success(), "{}", String::from_utf8_lossy(&run.stderr));
+    let stdout = String::from_utf8_lossy(&run.stdout);
+    assert!(stdout.contains("random") && stdout.contains("simple") && stdout.contains("heldout"), "{stdout}");
+    let csv = std::fs::read_to_string(out.join("episodes.csv")).unwrap();
+    assert_eq!(csv.lines().count(), 1 + 3, "{csv}"); // paper start + 1 random on simple, 1 held-out
+    assert!(csv.contains(",paper,"));
+    assert_eq!(std::fs::read_to_string(out.join("episodes.jsonl")).unwrap().lines().count(), 3);
+    let summary: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).unwrap()).unwrap();
+    assert_eq!(summary["groups"].as_array().unwrap().len(), 2);
+    let figures: Vec<_> = std::fs::read_dir(out.join("figures")).unwrap().collect();
+    assert_eq!(figures.len(), 2, "one per map group");
+    for f in figures {
+        assert!(f.unwrap().metadata().unwrap().len() > 1000);
+    }
+
+    let csv_path = dir.path().join("episodes.csv");
+    let mut text =
+        String::from("actor_id,env_id,episode_id,return,coverage,steps,end_reason,policy_version,distance_m\n");
+    for i in 0..30 {
+        text.push_str(&format!("0,0,{i},{},{},10,step_limit,0,1.0\n", i as f64, 0.5));
+    }
+    std::fs::write(&csv_path, text).unwrap();
+    let png = dir.path().join("curve.png");
+    let curve = eval_bin().args(["curve", "--episodes"]).arg(&csv_path).arg("--out").arg(&png).output().unwrap();
+    assert!(curve.status.success(), "{}", String::from_utf8_lossy(&curve.stderr));
+    assert!(std::fs::metadata(&png).unwrap().len() > 1000);
+}
+
+#[test]
+fn cli_rejects_bad_input_with_a_clear_message() {
+    let bad = eval_bin().args(["run", "--controller", "teleport", "--quiet"]).output().unwrap();
+    assert!(!bad.status.success());
+    assert!(String::from_utf8_lossy(&bad.stderr).contains("teleport"));
+    let dir = tempfile::tempdir().unwrap();
+    let csv = dir.path().join("e.csv");
+    std::fs::write(&csv, "return,coverage\n1.0,0.5\nx,0.5\n").unwrap();
+    let out = eval_bin().args(["curve", "--episodes"]).arg(&csv).args(["--out", "/dev/null"]).output().unwrap();
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("line 3"), "{err}");
+    let missing = eval_bin().args(["run", "--run", "/nonexistent/run", "--quiet"]).output().unwrap();
+    assert!(!missing.status.success());
+    assert!(String::from_utf8_lossy(&missing.stderr).contains("/nonexistent/run"));
+}
+
+#[test]
+fn every_simulator_section_is_a_known_run_file_section() {
+    for section in sim::config::SIM_SECTIONS {
+        assert!(
+            proto::sections::ALL_SECTIONS.contains(section),
+            "{section} missing from proto::sections::ALL_SECTIONS"
+        );
+    }
+}

@@ -88,14 +88,19 @@ impl LearnerConfig {
     }
 }
 
-/// Checks that `[agent]` describes the simulator's robot: `obs_dim` equals `laser.beams`, and the
+/// Checks that `[agent]` describes the simulator's robot: `obs_dim` equals the observation size, and the
 /// action bounds equal the robot's velocity bounds. The error names both fields.
 pub fn check_agent_matches_sim(agent: &AgentConfig, sim: &SimConfig, file: &str) -> Result<(), ConfigError> {
     let error = |field: &str, message: String| ConfigError { file: file.into(), field: field.into(), message };
-    if agent.obs_dim != sim.laser.beams as usize {
+    if agent.obs_dim != sim.observation_dim() {
         return Err(error(
             "agent.obs_dim",
-            format!("must equal laser.beams ({}), got {}", sim.laser.beams, agent.obs_dim),
+            format!(
+                "must equal the observation size {} (laser.beams {} + observation features), got {}",
+                sim.observation_dim(),
+                sim.laser.beams,
+                agent.obs_dim
+            ),
         ));
     }
     // The simulator's bounds are f64, the agent's f32: compare in f32, the agent's precision.

@@ -52,6 +52,8 @@ pub async fn run_feed(config: FeedConfig, tx: mpsc::Sender<FeedEvent>, mut stop:
     let mut last_progress = Instant::now();
     let mut backoff = BACKOFF_INITIAL;
     let mut last_error = String::from("no attempt yet");
+    let reconnects = metrics::counter!(crate::metrics::REPLAY_RECONNECTS_TOTAL);
+    let mut streams_opened = 0u64;
     let give_up = |last_error: &str| {
         FeedEvent::Failed(format!(
             "replay at {}: no connection or minibatch for {:.1} s (learner.replay_timeout_s); last error: {last_error}",
@@ -74,6 +76,10 @@ pub async fn run_feed(config: FeedConfig, tx: mpsc::Sender<FeedEvent>, mut stop:
         match opened {
             Ok(mut stream) => {
                 tracing::info!(replay = %config.replay_address, "sampling from replay");
+                streams_opened += 1;
+                if streams_opened > 1 {
+                    reconnects.increment(1);
+                }
                 last_progress = Instant::now();
                 backoff = BACKOFF_INITIAL;
                 loop {

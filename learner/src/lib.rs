@@ -9,6 +9,7 @@
 //! - [`server`]: the `Learner` gRPC service (weights stream, status).
 //! - [`checkpoint`]: the framed checkpoint files and `--resume`.
 //! - [`episodes`]: `episodes.csv` and the stop window.
+//! - [`metrics`]: the Prometheus metrics of the update thread and the feed.
 //!
 //! Entry point: [`start`] (then [`RunningLearner::wait`]) or [`run`]. Files left in the run
 //! directory: `learner-config.toml`, `episodes.csv`, `checkpoints/ckpt-<updates>.bin`,
@@ -19,8 +20,10 @@ pub mod checkpoint;
 pub mod config;
 pub mod episodes;
 pub mod feed;
+pub mod metrics;
 pub mod server;
 pub mod trainer;
+pub mod validate;
 
 use std::net::SocketAddr;
 use std::path::{Path, PathBuf};
@@ -128,6 +131,7 @@ pub async fn start(
     std::fs::write(&config_copy, &config.resolved_toml)
         .with_context(|| format!("writing {}", config_copy.display()))?;
     let (agent, episodes, window) = initial_state(&config, run_dir, resume)?;
+    ::metrics::gauge!(crate::metrics::RESUMED).set(if resume { 1.0 } else { 0.0 });
     let log_path = run_dir.join("episodes.csv");
     let log = EpisodeLog::open(&log_path).with_context(|| format!("opening {}", log_path.display()))?;
 
@@ -152,7 +156,20 @@ pub async fn start(
     );
     tracing::info!(address = %local_addr, "learner serving weights");
 
-    let mut trainer = Trainer::new(config.clone(), agent, episodes, window, log, run_dir, weights_tx, progress.clone());
+    let validator = {
+        let sim =
+            sim::config::SimConfig::from_toml_str(&config.resolved_toml, &config.file, proto::sections::ALL_SECTIONS)?;
+        let base_dir = Path::new(&config.file).parent().unwrap_or(Path::new(".")).to_path_buf();
+        validate::Validator::new(
+            sim,
+            &base_dir,
+            config.learner.validate_episodes,
+            config.learner.validate_every_s,
+            run_dir,
+        )?
+    };
+    let mut trainer = Trainer::new(config.clone(), agent, episodes, window, log, run_dir, weights_tx, progress.clone())
+        .with_validator(validator);
     if resume {
         // Actors get the resumed weights at once.
         trainer.publish()?;

@@ -73,6 +73,21 @@ fn main() -> ExitCode {
             return ExitCode::from(2);
         }
     };
+    // Metrics first (their own thread): the update thread's handles bind to the exporter.
+    match config.learner.metrics_socket() {
+        Ok(None) => {}
+        Ok(Some(address)) => {
+            if let Err(error) = learner::metrics::install(address) {
+                eprintln!("error: {error}");
+                return ExitCode::FAILURE;
+            }
+            tracing::info!(%address, "serving Prometheus metrics");
+        }
+        Err(error) => {
+            eprintln!("error: {}: {error}", config.file);
+            return ExitCode::from(2);
+        }
+    }
     // gRPC (server, replay client) needs little: the updates run on their own thread.
     let runtime = match tokio::runtime::Builder::new_multi_thread().worker_threads(2).enable_all().build() {
         Ok(runtime) => runtime,

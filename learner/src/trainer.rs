@@ -2,7 +2,7 @@
 //! updates, episode counting and the stop rules, weight publication and checkpoints.
 
 use std::path::{Path, PathBuf};
-use std::time::{SystemTime, UNIX_EPOCH};
+use std::time::{Instant, SystemTime, UNIX_EPOCH};
 
 use anyhow::Context;
 use ddpg::{Agent, Minibatch};
@@ -16,6 +16,7 @@ use crate::checkpoint::{write_checkpoint, LearnerCheckpoint};
 use crate::config::LearnerConfig;
 use crate::episodes::{EpisodeLog, StopWindow};
 use crate::feed::FeedEvent;
+use crate::metrics::LearnerMetrics;
 use crate::server::{Progress, SharedProgress};
 use crate::StopHandle;
 
@@ -30,6 +31,8 @@ pub enum StopReason {
     MeanReturn,
     /// `learner.updates_max` updates were done.
     UpdatesMax,
+    /// `learner.wall_time_max_s` passed since the learner started.
+    WallTime,
     /// SIGTERM or SIGINT (or a programmatic stop request).
     Signal,
 }
@@ -41,6 +44,7 @@ impl StopReason {
             StopReason::EpisodeBudget => "episode_budget",
             StopReason::MeanReturn => "mean_return",
             StopReason::UpdatesMax => "updates_max",
+            StopReason::WallTime => "wall_time",
             StopReason::Signal => "signal",
         }
     }
@@ -90,6 +94,9 @@ pub struct Trainer {
     minibatch: Minibatch,
     inserts_total: u64,
     malformed_batches: u64,
+    metrics: LearnerMetrics,
+    started: Instant,
+    validator: Option<crate::validate::Validator>,
 }
 
 impl Trainer {
@@ -120,9 +127,49 @@ impl Trainer {
             minibatch,
             inserts_total: 0,
             malformed_batches: 0,
+            metrics: LearnerMetrics::register(),
+            started: Instant::now(),
+            validator: None,
         };
         trainer.report(false);
         trainer
+    }
+
+    /// Validates the policy on `validator`'s schedule (see [`crate::validate`]).
+    pub fn with_validator(mut self, validator: Option<crate::validate::Validator>) -> Self {
+        self.validator = validator;
+        self
+    }
+
+    /// A validation round if one is due; keeps the best policy in `<run-dir>/best/`.
+    fn validate_if_due(&mut self) -> anyhow::Result<()> {
+        if !self.validator.as_ref().is_some_and(|v| v.due()) {
+            return Ok(());
+        }
+        let policy = self.agent.policy();
+        let elapsed_s = self.started.elapsed().as_secs_f64();
+        let checkpoint = self.checkpoint_state()?;
+        let validator = self.validator.as_mut().expect("checked");
+        let (v, best) = validator.round(&policy, elapsed_s, || Ok(checkpoint))?;
+        tracing::info!(
+            updates = policy.version(),
+            coverage = format!("{:.1} %", 100.0 * v.coverage_mean),
+            worst = format!("{:.1} %", 100.0 * v.coverage_worst),
+            collisions = format!("{:.0} %", 100.0 * v.collision_rate),
+            best,
+            "validation"
+        );
+        Ok(())
+    }
+
+    fn checkpoint_state(&self) -> anyhow::Result<LearnerCheckpoint> {
+        let agent = self.agent.checkpoint_bytes().context("encoding the agent checkpoint")?;
+        Ok(LearnerCheckpoint {
+            updates: self.agent.update_count(),
+            episodes: self.episodes,
+            window: self.window.entries(),
+            agent,
+        })
     }
 
     /// Updates done.
@@ -144,24 +191,20 @@ impl Trainer {
             published_unix_ns,
         }));
         self.weight_version = version;
+        self.metrics.weight_version.set(version as f64);
         self.report(false);
         Ok(())
     }
 
     /// Writes a checkpoint of the agent and the learner's counters.
     pub fn checkpoint(&self) -> anyhow::Result<PathBuf> {
-        let agent = self.agent.checkpoint_bytes().context("encoding the agent checkpoint")?;
-        let checkpoint = LearnerCheckpoint {
-            updates: self.agent.update_count(),
-            episodes: self.episodes,
-            window: self.window.entries(),
-            agent,
-        };
+        let checkpoint = self.checkpoint_state()?;
         let path = write_checkpoint(
             &self.run_dir.join("checkpoints"),
             &checkpoint,
             self.config.learner.checkpoints_kept as usize,
         )?;
+        self.metrics.checkpoints.increment(1);
         tracing::debug!(path = %path.display(), "checkpoint written");
         Ok(path)
     }
@@ -201,6 +244,10 @@ impl Trainer {
             self.log.append(episode).with_context(|| format!("writing {}", self.log.path().display()))?;
         }
         if !batch.episodes.is_empty() {
+            self.metrics.episodes.increment(batch.episodes.len() as u64);
+            if let Some(mean) = self.window.mean_return() {
+                self.metrics.stop_window_mean_return.set(mean);
+            }
             self.log.flush().with_context(|| format!("writing {}", self.log.path().display()))?;
         }
         let agent = &self.config.agent;
@@ -208,19 +255,24 @@ impl Trainer {
             decode_batch(&batch, agent.obs_dim, agent.action_dim, agent.minibatch_size, &mut self.minibatch)
         {
             self.malformed_batches += 1;
+            self.metrics.malformed_batches.increment(1);
             // Bounded logging: the first ten, then at powers of two.
             if self.malformed_batches <= 10 || self.malformed_batches.is_power_of_two() {
                 tracing::warn!(%error, malformed_batches_total = self.malformed_batches, "malformed batch dropped");
             }
             return Ok(());
         }
-        if self.minibatch.is_empty()
-            || stop.is_requested()
-            || stop_rule(&self.config.learner, self.episodes, &self.window, self.updates()).is_some()
-        {
+        if self.minibatch.is_empty() || stop.is_requested() || self.stop_reason().is_some() {
             return Ok(());
         }
+        self.metrics.observe_policy_lag(self.updates(), &batch.policy_version);
+        let update_start = Instant::now();
         let report = self.agent.update(&self.minibatch);
+        self.metrics.update_seconds.record(update_start.elapsed().as_secs_f64());
+        self.metrics.updates.increment(1);
+        self.metrics.critic_loss.set(report.critic_loss as f64);
+        self.metrics.actor_loss.set(report.actor_loss as f64);
+        self.metrics.mean_q.set(report.mean_q as f64);
         if !(report.critic_loss.is_finite() && report.actor_loss.is_finite()) {
             tracing::warn!(critic_loss = report.critic_loss, actor_loss = report.actor_loss, "non-finite loss");
         }
@@ -231,7 +283,15 @@ impl Trainer {
         if updates % self.config.learner.checkpoint_every_updates == 0 {
             self.checkpoint()?;
         }
+        self.validate_if_due()?;
         Ok(())
+    }
+
+    /// [`stop_rule`], then the wall-time limit.
+    fn stop_reason(&self) -> Option<StopReason> {
+        let limit = self.config.learner.wall_time_max_s;
+        stop_rule(&self.config.learner, self.episodes, &self.window, self.updates())
+            .or_else(|| (limit > 0.0 && self.started.elapsed().as_secs_f64() >= limit).then_some(StopReason::WallTime))
     }
 
     /// The loop: runs until a stop rule, a stop request, or a feed failure. On a stop it writes
@@ -239,13 +299,16 @@ impl Trainer {
     /// effort) and returns the error.
     pub fn run(mut self, mut feed: mpsc::Receiver<FeedEvent>, stop: StopHandle) -> anyhow::Result<LearnerSummary> {
         let outcome = loop {
-            if let Some(reason) = stop_rule(&self.config.learner, self.episodes, &self.window, self.updates()) {
+            if let Some(reason) = self.stop_reason() {
                 break Ok(reason);
             }
             if stop.is_requested() {
                 break Ok(StopReason::Signal);
             }
-            match feed.blocking_recv() {
+            let wait_start = Instant::now();
+            let event = feed.blocking_recv();
+            self.metrics.minibatch_wait_seconds.record(wait_start.elapsed().as_secs_f64());
+            match event {
                 Some(FeedEvent::Batch(batch)) => {
                     if let Err(error) = self.on_batch(batch, &stop) {
                         break Err(error);

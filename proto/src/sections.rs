@@ -17,6 +17,7 @@ pub const ALL_SECTIONS: &[&str] = &[
     "occupancy",
     "reward",
     "episode",
+    "observation",
 ];
 
 /// A bound violated by a process section.
@@ -49,6 +50,23 @@ fn address(field: &str, value: &str) -> Result<(), SectionError> {
     check(field, value.parse::<std::net::SocketAddr>().is_ok(), || {
         format!("must be an IP:port socket address such as 127.0.0.1:50061, got \"{value}\"")
     })
+}
+
+/// A metrics listen address: empty (metrics off) or `IP:port` with a port above 0.
+fn metrics_address(field: &str, value: &str) -> Result<Option<std::net::SocketAddr>, SectionError> {
+    if value.is_empty() {
+        return Ok(None);
+    }
+    match value.parse::<std::net::SocketAddr>() {
+        Ok(address) if address.port() > 0 => Ok(Some(address)),
+        _ => Err(SectionError {
+            field: field.into(),
+            message: format!(
+                "must be empty (metrics off) or an IP:port socket address with a port in [1, 65535] such as \
+                 127.0.0.1:9400, got \"{value}\""
+            ),
+        }),
+    }
 }
 
 /// `[run]`: what every process of one run shares.
@@ -123,6 +141,20 @@ pub struct ActorSection {
     /// Sleep between ticks, milliseconds (0 = as fast as possible): slows actors down to share
     /// a small machine with the learner.
     pub tick_sleep_ms: u64,
+    /// Record every this many-th episode of env 0 as an MCAP file for Foxglove in
+    /// `<run-dir>/recordings/` (0 = off, the default), episodes.
+    pub record_every_episodes: u64,
+    /// Largest recording file, bytes, in [262144, 1073741824]: later steps are left out and the
+    /// file is marked truncated.
+    pub record_max_bytes: u64,
+    /// The occupancy grid and path of a recording every this many steps (0 = at the episode's
+    /// start and end only), steps.
+    pub record_grid_every_steps: u32,
+    /// Most recordings one actor process writes; recording stops after that, files.
+    pub record_max_files: u32,
+    /// Where actor 0 serves Prometheus metrics, `IP:port`; actor N serves on port + N. Empty =
+    /// off (the default; `deploy/local.sh` assigns ports).
+    pub metrics_address: String,
 }
 
 impl Default for ActorSection {
@@ -137,6 +169,11 @@ impl Default for ActorSection {
             reconnect_backoff_max_ms: 2_000,
             env_steps_max: 0,
             tick_sleep_ms: 0,
+            record_every_episodes: 0,
+            record_max_bytes: 16 << 20,
+            record_grid_every_steps: 10,
+            record_max_files: 100,
+            metrics_address: String::new(),
         }
     }
 }
@@ -157,7 +194,27 @@ impl ActorSection {
             self.reconnect_backoff_initial_ms,
             600_000,
         )?;
-        range_u64("actor.tick_sleep_ms", self.tick_sleep_ms, 0, 10_000)
+        range_u64("actor.tick_sleep_ms", self.tick_sleep_ms, 0, 10_000)?;
+        // The bounds of the `recording` crate's RecorderConfig (checked again there).
+        range_u64("actor.record_every_episodes", self.record_every_episodes, 0, 1_000_000_000)?;
+        range_u64("actor.record_max_bytes", self.record_max_bytes, 256 << 10, 1 << 30)?;
+        range_u64("actor.record_grid_every_steps", self.record_grid_every_steps as u64, 0, 1_000_000)?;
+        range_u64("actor.record_max_files", self.record_max_files as u64, 1, 100_000)?;
+        metrics_address("actor.metrics_address", &self.metrics_address).map(|_| ())
+    }
+
+    /// Where actor `actor_id` serves metrics: `actor.metrics_address` with the port moved up by
+    /// the id (`None` when metrics are off). Fails when the port would pass 65535.
+    pub fn metrics_address_for(&self, actor_id: u32) -> Result<Option<std::net::SocketAddr>, SectionError> {
+        let Some(mut address) = metrics_address("actor.metrics_address", &self.metrics_address)? else {
+            return Ok(None);
+        };
+        let port = address.port() as u64 + actor_id as u64;
+        check("actor.metrics_address", port <= u16::MAX as u64, || {
+            format!("port {} + actor id {actor_id} passes 65535: pick a lower port", address.port())
+        })?;
+        address.set_port(port as u16);
+        Ok(Some(address))
     }
 }
 
@@ -187,6 +244,9 @@ pub struct ReplaySection {
     pub episode_queue_max: u32,
     /// How long the receive loop sleeps in its WaitSet without a wake-up, milliseconds.
     pub wait_timeout_ms: u64,
+    /// Where replay serves Prometheus metrics, `IP:port`. Empty = off (the default;
+    /// `deploy/local.sh` assigns a port).
+    pub metrics_address: String,
 }
 
 impl Default for ReplaySection {
@@ -202,6 +262,7 @@ impl Default for ReplaySection {
             slice_len_max: 1024,
             episode_queue_max: 10_000,
             wait_timeout_ms: 100,
+            metrics_address: String::new(),
         }
     }
 }
@@ -218,7 +279,13 @@ impl ReplaySection {
         range_u64("replay.subscriber_buffer", self.subscriber_buffer as u64, 1, 4096)?;
         range_u64("replay.slice_len_max", self.slice_len_max as u64, 1, 1 << 16)?;
         range_u64("replay.episode_queue_max", self.episode_queue_max as u64, 1, 1_000_000)?;
-        range_u64("replay.wait_timeout_ms", self.wait_timeout_ms, 1, 10_000)
+        range_u64("replay.wait_timeout_ms", self.wait_timeout_ms, 1, 10_000)?;
+        metrics_address("replay.metrics_address", &self.metrics_address).map(|_| ())
+    }
+
+    /// The metrics listen address (`None` when off); call after [`validate`](Self::validate).
+    pub fn metrics_socket(&self) -> Result<Option<std::net::SocketAddr>, SectionError> {
+        metrics_address("replay.metrics_address", &self.metrics_address)
     }
 }
 
@@ -240,10 +307,19 @@ pub struct LearnerSection {
     pub stop_window_episodes: u32,
     /// Stop after this many updates whatever else (a bound), updates.
     pub updates_max: u64,
+    /// Stop after this long since the learner started (0 = no limit), seconds.
+    pub wall_time_max_s: f64,
+    /// Validation episodes per round (0 = no validation; see learner/src/validate.rs), count.
+    pub validate_episodes: u32,
+    /// Time between validation rounds, seconds.
+    pub validate_every_s: f64,
     /// Period of the one-line progress log, seconds.
     pub progress_period_s: f64,
     /// Longest wait for replay (connect or a batch) before the learner gives up, seconds.
     pub replay_timeout_s: f64,
+    /// Where the learner serves Prometheus metrics, `IP:port`. Empty = off (the default;
+    /// `deploy/local.sh` assigns a port).
+    pub metrics_address: String,
 }
 
 impl Default for LearnerSection {
@@ -256,8 +332,12 @@ impl Default for LearnerSection {
             stop_mean_return: 100.0,
             stop_window_episodes: 50,
             updates_max: 10_000_000,
+            wall_time_max_s: 0.0,
+            validate_episodes: 0,
+            validate_every_s: 30.0,
             progress_period_s: 5.0,
             replay_timeout_s: 120.0,
+            metrics_address: String::new(),
         }
     }
 }
@@ -272,7 +352,31 @@ impl LearnerSection {
         range_f64("learner.stop_mean_return", self.stop_mean_return, -1e12, 1e12)?;
         range_u64("learner.stop_window_episodes", self.stop_window_episodes as u64, 1, 100_000)?;
         range_u64("learner.updates_max", self.updates_max, 1, u64::MAX)?;
+        if self.validate_episodes > 10_000 {
+            return Err(SectionError {
+                field: "learner.validate_episodes".into(),
+                message: format!("must be in [0, 10000], got {}", self.validate_episodes),
+            });
+        }
+        if !(self.validate_every_s.is_finite() && (1.0..=1.0e6).contains(&self.validate_every_s)) {
+            return Err(SectionError {
+                field: "learner.validate_every_s".into(),
+                message: format!("must be in [1, 1e6], got {}", self.validate_every_s),
+            });
+        }
+        if !(self.wall_time_max_s.is_finite() && (0.0..=1.0e7).contains(&self.wall_time_max_s)) {
+            return Err(SectionError {
+                field: "learner.wall_time_max_s".into(),
+                message: format!("must be in [0, 1e7] (0 = no limit), got {}", self.wall_time_max_s),
+            });
+        }
         range_f64("learner.progress_period_s", self.progress_period_s, 0.05, 3600.0)?;
-        range_f64("learner.replay_timeout_s", self.replay_timeout_s, 0.1, 86_400.0)
+        range_f64("learner.replay_timeout_s", self.replay_timeout_s, 0.1, 86_400.0)?;
+        metrics_address("learner.metrics_address", &self.metrics_address).map(|_| ())
+    }
+
+    /// The metrics listen address (`None` when off); call after [`validate`](Self::validate).
+    pub fn metrics_socket(&self) -> Result<Option<std::net::SocketAddr>, SectionError> {
+        metrics_address("learner.metrics_address", &self.metrics_address)
     }
 }

@@ -61,6 +61,7 @@ fn section() -> ReplaySection {
         slice_len_max: 1024,
         episode_queue_max: 1_000,
         wait_timeout_ms: 100,
+        metrics_address: String::new(),
     }
 }
 

@@ -6,8 +6,10 @@
 //!   [`ReplayStore`](store::ReplayStore).
 //! - `receive`: the iceoryx2 receive thread.
 //! - [`service`]: the tonic service.
+//! - [`metrics`]: the Prometheus metrics (copied from the store's counters).
 //! - [`serve`] / [`run`]: wires them together until the shutdown future completes.
 
+pub mod metrics;
 mod receive;
 pub use receive::spawn as spawn_receiver;
 pub mod service;
@@ -139,6 +141,19 @@ pub async fn serve(
         }
     });
 
+    let metrics_store = store.clone();
+    let mut metrics_stop = stop_rx.clone();
+    let metrics_task = tokio::spawn(async move {
+        let metrics = metrics::ReplayMetrics::register();
+        let mut interval = tokio::time::interval(metrics::PUBLISH_PERIOD);
+        loop {
+            tokio::select! {
+                _ = interval.tick() => metrics.publish(&metrics_store.summary()),
+                _ = metrics_stop.wait_for(|stop| *stop) => break,
+            }
+        }
+    });
+
     let mut server = server;
     let served = tokio::select! {
         _ = shutdown => None,
@@ -160,6 +175,7 @@ pub async fn serve(
         },
     };
     let _ = stats_log.await;
+    let _ = metrics_task.await;
     let joined = tokio::task::spawn_blocking(move || receiver.join()).await;
     if !matches!(joined, Ok(Ok(()))) {
         tracing::error!("receive thread panicked");

@@ -48,6 +48,13 @@ fn main_result() -> anyhow::Result<()> {
         .init();
     // The config error already names the file and the field: no extra context.
     let config = replay::ReplayConfig::load(&cli.config, &cli.sets, Some(cli.run_dir))?;
+    // Metrics first (their own thread): the store's handles bind to the installed exporter.
+    if let Some(address) =
+        config.replay.metrics_socket().map_err(|e| anyhow::anyhow!("{}: {e}", cli.config.display()))?
+    {
+        replay::metrics::install(address)?;
+        tracing::info!(%address, "serving Prometheus metrics");
+    }
     let runtime = tokio::runtime::Builder::new_multi_thread()
         .enable_all()
         .thread_name("replay-rt")

@@ -178,6 +178,11 @@ pub struct ReplaySummary {
     pub episodes_rejected_total: u64,
     pub episodes_dropped_total: u64,
     pub sequence_gaps_total: u64,
+    /// Sequence numbers of a tracked actor never stored (overwritten in shared memory before
+    /// replay read them, or refused by the record check).
+    pub transitions_lost_total: u64,
+    /// Times a tracked actor's sequence went back (the actor process restarted).
+    pub actor_restarts_total: u64,
     pub actors_untracked_total: u64,
     pub obs_dim: u32,
     pub actors: Vec<ActorTrack>,
@@ -205,6 +210,8 @@ struct State {
     actors: HashMap<u32, ActorTrack>,
     actors_untracked_total: u64,
     sequence_gaps_total: u64,
+    transitions_lost_total: u64,
+    actor_restarts_total: u64,
 }
 
 /// The replay memory shared by the receive thread, the gRPC insert path and the samplers.
@@ -218,6 +225,8 @@ pub struct ReplayStore {
     limiter: RateLimiter,
     episode_queue_max: usize,
     actors_tracked_max: usize,
+    /// `explore_replay_rate_limit_wait_seconds` (a no-op without an exporter).
+    rate_limit_wait: metrics::Histogram,
 }
 
 /// Largest `SampleRequest::batch_size`, rows.
@@ -274,6 +283,8 @@ impl ReplayStore {
             actors: HashMap::with_capacity(actors_tracked_max),
             actors_untracked_total: 0,
             sequence_gaps_total: 0,
+            transitions_lost_total: 0,
+            actor_restarts_total: 0,
         };
         Self {
             state: Mutex::new(state),
@@ -283,6 +294,7 @@ impl ReplayStore {
             limiter: RateLimiter::from_section(replay),
             episode_queue_max: replay.episode_queue_max as usize,
             actors_tracked_max: actors_tracked_max.max(1),
+            rate_limit_wait: metrics::histogram!(crate::metrics::RATE_LIMIT_WAIT_SECONDS),
         }
     }
 
@@ -381,9 +393,17 @@ impl ReplayStore {
         let tracked = state.actors.len();
         match state.actors.get_mut(&record.actor_id) {
             Some(actor) => {
-                if record.sequence != actor.last_sequence.wrapping_add(1) {
+                let expected = actor.last_sequence.wrapping_add(1);
+                if record.sequence != expected {
                     actor.sequence_gaps += 1;
                     state.sequence_gaps_total += 1;
+                    if record.sequence > expected {
+                        state.transitions_lost_total += record.sequence - expected;
+                    } else {
+                        // One publisher keeps its order: a step back is a new process.
+                        state.actor_restarts_total += 1;
+                        state.transitions_lost_total += record.sequence;
+                    }
                 }
                 actor.transitions += 1;
                 actor.max_policy_version = actor.max_policy_version.max(record.policy_version);
@@ -478,9 +498,9 @@ impl ReplayStore {
             waited = true;
             state = self.inserted.wait_timeout(state, deadline - now).unwrap_or_else(|e| e.into_inner()).0;
         };
-        if waited {
-            state.rate_limit_wait_s_total += start.elapsed().as_secs_f64();
-        }
+        let waited_s = if waited { start.elapsed().as_secs_f64() } else { 0.0 };
+        state.rate_limit_wait_s_total += waited_s;
+        self.rate_limit_wait.record(waited_s);
         (state, outcome)
     }
 
@@ -577,6 +597,8 @@ impl ReplayStore {
             episodes_rejected_total: state.episodes_rejected_total,
             episodes_dropped_total: state.episodes_dropped_total,
             sequence_gaps_total: state.sequence_gaps_total,
+            transitions_lost_total: state.transitions_lost_total,
+            actor_restarts_total: state.actor_restarts_total,
             actors_untracked_total: state.actors_untracked_total,
             obs_dim: state.obs_dim.unwrap_or(0),
             actors,

@@ -139,6 +139,10 @@ pub struct RobotConfig {
     pub step_s: f64,
     /// Physics sub-step of the kinematics integration, seconds (MATLAB example: 0.05).
     pub substep_s: f64,
+    /// Safety layer (0 = off, the paper): before each period the robot slows its commanded v
+    /// (halving, down to v_min) until the arc it would drive keeps this far beyond its radius
+    /// from every point the latest scan hit, as a mobile base's collision monitor does. Metres.
+    pub safety_margin_m: f64,
 }
 
 /// `[laser]`: the Hokuyo URG-04LX-UG01 model.
@@ -199,6 +203,13 @@ pub struct RewardConfig {
     pub explored_bonus: f64,
     /// Subtracted from every step's reward (paper: 0): makes finishing sooner worth more.
     pub step_cost: f64,
+    /// Shortest-beam distance below which the clearance penalty applies, metres (paper: 0, off).
+    pub clearance_m: f64,
+    /// Penalty at zero clearance, falling linearly to 0 at `clearance_m` (paper: 0).
+    pub clearance_penalty: f64,
+    /// Reward per full-speed period of progress along the path to the frontier the features
+    /// pointed at in the previous step (needs `observation.frontier`; paper: 0).
+    pub frontier_progress: f64,
 }
 
 /// Where an episode starts.
@@ -250,7 +261,15 @@ impl Default for ProceduralConfig {
 
 impl Default for RobotConfig {
     fn default() -> Self {
-        Self { radius_m: 0.18, v_min_mps: 0.0, v_max_mps: 0.4, w_max_radps: 0.4, step_s: 1.0, substep_s: 0.05 }
+        Self {
+            radius_m: 0.18,
+            v_min_mps: 0.0,
+            v_max_mps: 0.4,
+            w_max_radps: 0.4,
+            step_s: 1.0,
+            substep_s: 0.05,
+            safety_margin_m: 0.0,
+        }
     }
 }
 
@@ -277,6 +296,9 @@ impl Default for RewardConfig {
             collision_penalty: -10.0,
             explored_bonus: 0.0,
             step_cost: 0.0,
+            clearance_m: 0.0,
+            clearance_penalty: 0.0,
+            frontier_progress: 0.0,
         }
     }
 }
@@ -423,6 +445,7 @@ impl SimConfig {
         c.ordered("robot.v_min_mps", r.v_min_mps, "robot.v_max_mps", r.v_max_mps);
         c.range("robot.w_max_radps", r.w_max_radps, 0.0, 10.0);
         c.range_open_low("robot.substep_s", r.substep_s, 0.0, 1.0);
+        c.range("robot.safety_margin_m", r.safety_margin_m, 0.0, 1.0);
         c.range_open_low("robot.step_s", r.step_s, 0.0, 60.0);
         if r.step_s / r.substep_s > 10_000.0 {
             c.fail("robot.step_s", format!("must be at most 10000 sub-steps of robot.substep_s ({})", r.substep_s));
@@ -465,6 +488,12 @@ impl SimConfig {
         c.range("reward.collision_penalty", rw.collision_penalty, -1.0e6, 0.0);
         c.range("reward.explored_bonus", rw.explored_bonus, 0.0, 1.0e6);
         c.range("reward.step_cost", rw.step_cost, 0.0, 1.0e6);
+        c.range("reward.clearance_m", rw.clearance_m, 0.0, 100.0);
+        c.range("reward.clearance_penalty", rw.clearance_penalty, 0.0, 1.0e6);
+        c.range("reward.frontier_progress", rw.frontier_progress, 0.0, 1.0e6);
+        if rw.frontier_progress > 0.0 && !self.observation.frontier {
+            c.fail("reward.frontier_progress", "needs observation.frontier = true".into());
+        }
         let ob = &self.observation;
         c.range("observation.planning_cell_m", ob.planning_cell_m, w.resolution_m, 2.0);
         c.range_open_low("observation.lookahead_m", ob.lookahead_m, 0.0, 100.0);

@@ -198,6 +198,8 @@ struct FrontierFeatures {
     path: Vec<usize>,
     goal: Option<usize>,
     steps_at_goal: u32,
+    /// Path-length progress towards the previous step's goal, metres (0 without one).
+    progress_m: f64,
 }
 
 impl Env {
@@ -219,6 +221,7 @@ impl Env {
                 path: Vec::new(),
                 goal: None,
                 steps_at_goal: 0,
+                progress_m: 0.0,
             })
         });
         Ok(Self {
@@ -279,6 +282,7 @@ impl Env {
             f.planner.clear_blacklist();
             f.goal = None;
             f.steps_at_goal = 0;
+            f.progress_m = 0.0;
         }
         self.scan();
         self.episode.coverage = self.coverage();
@@ -355,6 +359,23 @@ impl Env {
         explored
     }
 
+    /// The safety layer: `v` halved (at most four times, then v_min) until the arc is clear.
+    fn safe_speed(&self, v: f64, w: f64) -> f64 {
+        let (margin, v_min) = (self.config.robot.safety_margin_m, self.config.robot.v_min_mps);
+        let mut v = v;
+        for _ in 0..4 {
+            if v <= v_min.max(0.0) || crate::explore::arc_is_clear(self, v, w, margin) {
+                return v;
+            }
+            v = (0.5 * v).max(v_min);
+        }
+        if crate::explore::arc_is_clear(self, v, w, margin) {
+            v
+        } else {
+            v_min.max(0.0).min(v)
+        }
+    }
+
     /// Writes the three frontier features after the ranges (see `ObservationConfig`).
     fn frontier_features(&mut self) {
         let Some(f) = self.frontier.as_deref_mut() else { return };
@@ -362,9 +383,17 @@ impl Env {
         let at = Point2::from(self.pose.translation.vector);
         f.planner.update(&self.map);
         let mut features = [0.0f32, 1.0, 1.0];
+        let mut before = f.goal.and_then(|g| f.planner.distance_m(g));
+        f.progress_m = 0.0;
         // Bounded: each round drops a frontier or ends the loop.
         for _ in 0..4 {
             f.planner.search(&at, false);
+            if let Some(before) = before.take() {
+                // The previous goal's distance now, bounded by one period at full speed.
+                let bound = self.config.robot.v_max_mps.abs() * self.config.robot.step_s;
+                let now = f.goal.and_then(|g| f.planner.distance_m(g)).unwrap_or(before);
+                f.progress_m = (before - now).clamp(-bound, bound);
+            }
             let Some(goal) = f.planner.nearest_frontier_sticky(f.goal, crate::explore::STICKY_MARGIN_M) else {
                 f.goal = None;
                 break;
@@ -383,7 +412,8 @@ impl Env {
             }
             let target = f.planner.lookahead(goal, o.lookahead_m, &mut f.path).unwrap_or(at);
             let offset = target - at;
-            let bearing = if offset.norm() < 1e-9 { 0.0 } else { offset.y.atan2(offset.x) - self.pose.rotation.angle() };
+            let bearing =
+                if offset.norm() < 1e-9 { 0.0 } else { offset.y.atan2(offset.x) - self.pose.rotation.angle() };
             features = [bearing.sin() as f32, bearing.cos() as f32, (distance_m / o.distance_scale_m).min(1.0) as f32];
             break;
         }
@@ -405,6 +435,8 @@ impl Env {
         let robot = &self.config.robot;
         let v = (action[0] as f64).clamp(robot.v_min_mps, robot.v_max_mps);
         let w = (action[1] as f64).clamp(-robot.w_max_radps, robot.w_max_radps);
+        let v = if robot.safety_margin_m > 0.0 { self.safe_speed(v, w) } else { v };
+        let robot = &self.config.robot;
         let before = self.pose;
         let motion = drive(&mut self.pose, v, w, robot.step_s, self.substeps, &self.world.truth, &self.world.collision);
         self.same_pose_run = if self.pose == before { self.same_pose_run + 1 } else { 1 };
@@ -426,8 +458,16 @@ impl Env {
         } else {
             r.k_linear * v + r.q_angular * w * w + r.d_range * range_term + r.f_explored * explored
         };
-        // Extensions beyond Eq. 9 (both 0 in the paper's preset).
+        // Extensions beyond Eq. 9 (all 0 in the paper's preset).
         reward -= r.step_cost;
+        if r.frontier_progress > 0.0 {
+            let full = self.config.robot.v_max_mps.abs() * self.config.robot.step_s;
+            let progress = self.frontier.as_ref().map_or(0.0, |f| f.progress_m);
+            reward += r.frontier_progress * progress / full.max(1e-9);
+        }
+        if r.clearance_m > 0.0 && shortest_range_m < r.clearance_m {
+            reward -= r.clearance_penalty * (r.clearance_m - shortest_range_m) / r.clearance_m;
+        }
         if !bumped && coverage >= episode_rules.explored_coverage {
             reward += r.explored_bonus;
         }

@@ -540,3 +540,45 @@ pub fn bearing(pose: &Pose, target: &Point2<f64>) -> f64 {
     let offset = target - Point2::from(pose.translation.vector);
     wrap(offset.y.atan2(offset.x) - pose.rotation.angle())
 }
+
+/// Why an episode could not run.
+#[derive(Debug, thiserror::Error)]
+pub enum EpisodeError {
+    /// The reset failed (a start in collision, say).
+    #[error(transparent)]
+    Reset(#[from] crate::env::ResetError),
+    /// A step failed (cannot happen with finite actions on a reset env).
+    #[error(transparent)]
+    Step(#[from] crate::env::StepError),
+}
+
+/// Resets `env` with `seed` and `start`, resets `controller`, and steps until the episode ends
+/// (bounded by the step budget), calling `on_step` after every step. Non-finite actions become
+/// `[0, 0]`.
+pub fn run_episode_with(
+    env: &mut Env,
+    seed: u64,
+    start: &crate::env::Start,
+    controller: &mut dyn Explorer,
+    mut on_step: impl FnMut(&Env, &crate::env::StepOutcome),
+) -> Result<crate::env::EpisodeStats, EpisodeError> {
+    env.reset(seed, start)?;
+    controller.reset(env, seed);
+    while env.episode().end.is_none() {
+        let action = controller.act(env);
+        let action = if action.iter().all(|a| a.is_finite()) { action } else { [0.0, 0.0] };
+        let outcome = env.step(action)?;
+        on_step(env, &outcome);
+    }
+    Ok(env.episode().clone())
+}
+
+/// [`run_episode_with`] without a per-step hook.
+pub fn run_episode(
+    env: &mut Env,
+    seed: u64,
+    start: &crate::env::Start,
+    controller: &mut dyn Explorer,
+) -> Result<crate::env::EpisodeStats, EpisodeError> {
+    run_episode_with(env, seed, start, controller, |_, _| {})
+}

@@ -288,8 +288,7 @@ impl Planner {
                     let n = (ny * w + nx) as usize;
                     let diagonal = dx != 0 && dy != 0;
                     if !self.passable(n)
-                        || (diagonal
-                            && !(self.passable((y * w + nx) as usize) && self.passable((ny * w + x) as usize)))
+                        || (diagonal && !(self.passable((y * w + nx) as usize) && self.passable((ny * w + x) as usize)))
                     {
                         continue;
                     }

@@ -10,6 +10,7 @@ fn actor_seen(stats: &proto::v1::ReplayStats, id: u32) -> Option<proto::v1::Acto
 
 #[test]
 fn killed_actors_and_a_killed_learner_recover() {
+    let _machine = exclusive(); // replay's sweep must be what cleans the dead node
     let dir = run_dir("faults");
     let prefix = format!("e2e-faults-{}", std::process::id());
     let (replay_port, learner_port) = (free_port(), free_port());

@@ -3,7 +3,7 @@
 
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
-use std::sync::OnceLock;
+use std::sync::{OnceLock, PoisonError, RwLock, RwLockReadGuard, RwLockWriteGuard};
 
 /// The workspace root.
 pub fn root() -> PathBuf {
@@ -29,9 +29,37 @@ pub fn binaries() -> PathBuf {
     .clone()
 }
 
+/// The machine's iceoryx2 state (the files in /dev/shm, the node registry whose dead nodes any
+/// new node cleans) is shared by every process: the tests that check it hold this exclusively,
+/// the other tests that start processes hold it shared (they run together).
+static MACHINE: RwLock<()> = RwLock::new(());
+
+/// Runs the calling test alone among the process-starting tests (until the guard drops).
+pub fn exclusive() -> RwLockWriteGuard<'static, ()> {
+    MACHINE.write().unwrap_or_else(PoisonError::into_inner)
+}
+
+/// Runs the calling test beside the other `shared` tests, never beside an `exclusive` one.
+pub fn shared() -> RwLockReadGuard<'static, ()> {
+    MACHINE.read().unwrap_or_else(PoisonError::into_inner)
+}
+
 /// A loopback port nothing listens on now.
 pub fn free_port() -> u16 {
     std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port()
+}
+
+/// The first of `n` consecutive loopback ports nothing listens on now.
+pub fn free_port_range(n: u16) -> u16 {
+    for _ in 0..200 {
+        let base = free_port();
+        if base.checked_add(n).is_some()
+            && (1..n).all(|offset| std::net::TcpListener::bind(("127.0.0.1", base + offset)).is_ok())
+        {
+            return base;
+        }
+    }
+    panic!("no {n} consecutive free loopback ports found");
 }
 
 /// A fresh run directory under the system temp dir.
@@ -80,7 +108,8 @@ impl Drop for Guard {
     }
 }
 
-/// Starts `deploy/local.sh` with prebuilt binaries, the default config and `sets`.
+/// Starts `deploy/local.sh` with prebuilt binaries, the default config and `sets`; unless
+/// `extra` says otherwise, the metrics ports are free ones.
 pub fn local_sh(run_dir: &Path, actors: u32, sets: &[String], extra: &[&str]) -> Guard {
     let mut command = Command::new("bash");
     command
@@ -93,6 +122,9 @@ pub fn local_sh(run_dir: &Path, actors: u32, sets: &[String], extra: &[&str]) ->
         .stderr(Stdio::piped());
     for s in sets {
         command.args(["--set", s]);
+    }
+    if !extra.iter().any(|a| *a == "--metrics-port" || *a == "--no-metrics") {
+        command.args(["--metrics-port", &free_port_range(actors as u16 + 2).to_string()]);
     }
     Guard { child: command.spawn().expect("bash runs") }
 }

@@ -28,6 +28,7 @@ fn tiny_sets(replay_port: u16, learner_port: u16) -> Vec<String> {
 
 #[test]
 fn a_tiny_run_trains_end_to_end_and_leaves_nothing_behind() {
+    let _machine = exclusive(); // checks /dev/shm
     let dir = run_dir("tiny");
     let shm_before = shm_files();
     let (replay_port, learner_port) = (free_port(), free_port());
@@ -82,6 +83,7 @@ fn a_tiny_run_trains_end_to_end_and_leaves_nothing_behind() {
 
 #[test]
 fn a_bad_config_fails_the_start_with_the_processes_error() {
+    let _machine = shared();
     for (name, bad, needle) in [
         ("bound", "replay.capacity=5", "replay.capacity"),
         ("unknown-field", "replay.capacityy=5", "unknown field `capacityy`"),
@@ -103,6 +105,7 @@ fn a_bad_config_fails_the_start_with_the_processes_error() {
 
 #[test]
 fn an_actor_refuses_weights_of_another_shape_and_keeps_acting() {
+    let _machine = shared();
     let dir = run_dir("wrong-shape");
     let prefix = format!("e2e-shape-{}", std::process::id());
     let (replay_port, learner_port) = (free_port(), free_port());

@@ -29,9 +29,10 @@ fn the_tiny_config_is_valid() {
 }
 
 #[test]
-fn obs_dim_must_equal_the_laser_beams() {
-    check("", &["laser.beams=5"], &["agent.obs_dim", "laser.beams (5)", "got 4"]);
-    check("", &["agent.obs_dim=7"], &["agent.obs_dim", "laser.beams (4)", "got 7"]);
+fn obs_dim_must_equal_the_observation_size() {
+    check("", &["laser.beams=5"], &["agent.obs_dim", "laser.beams 5", "got 4"]);
+    check("", &["agent.obs_dim=7"], &["agent.obs_dim", "laser.beams 4", "got 7"]);
+    check("", &["observation.frontier=true"], &["agent.obs_dim", "observation size 7", "got 4"]);
 }
 
 #[test]
@@ -60,10 +61,14 @@ fn bounds_are_checked_with_the_field_and_range() {
 }
 
 #[test]
-fn the_repository_default_config_loads() {
-    let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../configs/default.toml");
-    let config = LearnerConfig::load(&path, &[]).unwrap_or_else(|e| panic!("{e}"));
-    assert_eq!(config.agent.obs_dim, 50);
+fn the_repository_configs_load() {
+    let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../configs");
+    let config = LearnerConfig::load(&dir.join("default.toml"), &[]).unwrap_or_else(|e| panic!("{e}"));
+    assert_eq!(config.agent.obs_dim, 53, "50 ranges + 3 frontier features");
+    assert!(config.learner.validate_episodes > 0 && config.learner.wall_time_max_s > 0.0);
+    let paper = LearnerConfig::load(&dir.join("paper.toml"), &[]).unwrap_or_else(|e| panic!("{e}"));
+    assert_eq!(paper.agent.obs_dim, 50);
+    assert_eq!((paper.learner.episode_budget, paper.learner.stop_mean_return), (500, 100.0));
 }
 
 #[test]

@@ -63,6 +63,7 @@ fn small_replay() -> ReplaySection {
         slice_len_max: 64,
         episode_queue_max: 100,
         wait_timeout_ms: 20,
+        metrics_address: String::new(),
     }
 }
 
@@ -190,6 +191,23 @@ fn store_counts_rejects_and_tracks_actors() {
     let summary = store.summary();
     assert_eq!(summary.rejected_obs_dim_total, 1);
     assert!(summary.sequence_gaps_total >= 1);
+    // Sequence numbers never stored: the three refused records and the two missing ones.
+    assert_eq!(summary.transitions_lost_total, 5);
+    assert_eq!(summary.actor_restarts_total, 0);
+}
+
+#[test]
+fn store_counts_lost_transitions_and_actor_restarts() {
+    let store = ReplayStore::new(&small_replay(), 1, 4);
+    let sequence = |s: &[u64], actor: u32| s.iter().map(|&i| record(i, actor)).collect::<Vec<_>>();
+    store.insert(&sequence(&[0, 1, 2, 6, 7], 0)); // 3, 4, 5 overwritten in shared memory
+    store.insert(&sequence(&[4, 5, 6], 1)); // joined late: nothing counted as lost
+    store.insert(&sequence(&[0, 1], 0)); // actor 0 restarted
+    store.insert(&sequence(&[3, 4], 0)); // and lost 2 of its new sequence
+    let summary = store.summary();
+    assert_eq!(summary.transitions_lost_total, 3 + 1);
+    assert_eq!(summary.actor_restarts_total, 1);
+    assert_eq!(summary.inserts_total, 12);
 }
 
 // ---------------------------------------------------------------------------------------------

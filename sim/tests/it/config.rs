@@ -26,7 +26,24 @@ fn the_defaults_are_the_papers_values() {
 fn the_shipped_configs_parse() {
     let root = Path::new(env!("CARGO_MANIFEST_DIR")).parent().unwrap();
     let default = SimConfig::from_file(&root.join("configs/default.toml"), OTHERS).unwrap();
-    assert_eq!(default, SimConfig::default());
+    // The default run departs from the paper only where its comments say "beyond the paper".
+    let mut expected = SimConfig::default();
+    expected.world.map = "procedural".into();
+    expected.robot.safety_margin_m = 0.04;
+    expected.reward = sim::config::RewardConfig {
+        k_linear: 0.1,
+        q_angular: -0.2,
+        d_range: 0.0,
+        f_explored: 0.01,
+        step_cost: 0.15,
+        explored_bonus: 20.0,
+        clearance_m: 0.35,
+        clearance_penalty: 0.3,
+        frontier_progress: 0.3,
+        ..expected.reward
+    };
+    expected.observation.frontier = true;
+    assert_eq!(default, expected);
     let paper = SimConfig::from_file(&root.join("configs/paper.toml"), OTHERS).unwrap();
     assert_eq!(paper, SimConfig::paper());
 }

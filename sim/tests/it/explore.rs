@@ -125,7 +125,8 @@ fn frontier_features_lead_a_scripted_follower_through_the_room() {
             assert!(o.iter().all(|v| v.is_finite() && (-1.0..=1.0).contains(v)), "{o:?}");
             let b = o.len() - 3;
             let bearing = (o[b] as f64).atan2(o[b + 1] as f64) + env.pose().rotation.angle();
-            let target = Point2::from(env.pose().translation.vector) + nalgebra::Vector2::new(bearing.cos(), bearing.sin());
+            let target =
+                Point2::from(env.pose().translation.vector) + nalgebra::Vector2::new(bearing.cos(), bearing.sin());
             let a = follower.action(&env, &target);
             env.step(a).unwrap();
         }
@@ -139,4 +140,70 @@ fn observation_without_features_is_the_papers() {
     assert_eq!(config.observation_dim(), 50);
     let env = Env::with_map(&config, small_room(1));
     assert_eq!(env.observation_len(), 50);
+}
+
+#[test]
+fn the_safety_layer_stops_the_robot_before_a_wall() {
+    // Full speed straight at a wall: without the layer the motion is blocked (and, after a few
+    // periods, bumped); with it the robot stops short and is never blocked.
+    for margin in [0.0, 0.04] {
+        let mut config = SimConfig::default();
+        config.robot.safety_margin_m = margin;
+        config.episode.max_steps = 40;
+        let mut env = Env::with_map(&config, open_room(6.0, 4.0));
+        env.reset(1, &Start::Pose(sim::robot::pose(1.0, 2.0, 0.0))).unwrap();
+        while env.episode().end.is_none() {
+            env.step([0.4, 0.0]).unwrap();
+        }
+        let x = env.pose().translation.x;
+        // Either way pushing on ends as the paper's bump (identical poses).
+        assert_eq!(env.episode().end, Some(EndReason::Bumped));
+        if margin == 0.0 {
+            assert!(env.episode().blocked_steps > 0);
+        } else {
+            assert_eq!(env.episode().blocked_steps, 0, "the layer stops the robot before contact");
+            assert!(x > 5.0 && x < 6.0 - 0.18, "stopped at x = {x}");
+        }
+    }
+}
+
+#[test]
+fn frontier_progress_rewards_heading_for_the_frontier() {
+    let mut config = SimConfig::default();
+    config.observation.frontier = true;
+    config.reward = sim::config::RewardConfig {
+        k_linear: 0.0,
+        q_angular: 0.0,
+        d_range: 0.0,
+        f_explored: 0.0,
+        frontier_progress: 1.0,
+        ..config.reward
+    };
+    let mut toward = 0.0;
+    let mut away = 0.0;
+    for seed in 0..6 {
+        let mut env = Env::with_map(&config, small_room(seed));
+        env.reset(seed, &Start::Random).unwrap();
+        // Turn on the spot until facing the features' bearing (or its opposite: the goal may
+        // change while turning, so re-read it each period), then drive one period.
+        let mut a = env.clone();
+        let bearing = |env: &Env| {
+            let o = env.observation();
+            let b = o.len() - 3;
+            (o[b] as f64).atan2(o[b + 1] as f64)
+        };
+        let drive = |env: &mut Env, flip: f64| {
+            for _ in 0..40 {
+                let left = sim::explore::wrap(bearing(env) + flip);
+                if left.abs() < 0.05 {
+                    break;
+                }
+                env.step([0.0, left.clamp(-0.4, 0.4) as f32]).unwrap();
+            }
+            env.step([0.4, 0.0]).unwrap().reward
+        };
+        toward += drive(&mut a, 0.0);
+        away += drive(&mut env, std::f64::consts::PI);
+    }
+    assert!(toward > 0.0 && away < toward, "toward {toward}, away {away}");
 }

@@ -1,0 +1,149 @@
+//! The learner's Prometheus metrics (global label `role="learner"`), updated by the update
+//! thread: once per update (a counter, three gauges, two histogram observations) and once per
+//! batch for the policy lag.
+
+use metrics::{counter, describe_counter, describe_gauge, describe_histogram, gauge, histogram, Counter, Gauge};
+use metrics::{Histogram, Unit};
+
+/// DDPG updates done (by this process, from its starting point).
+pub const UPDATES_TOTAL: &str = "explore_learner_updates_total";
+/// Eq. 3 critic loss of the newest update.
+pub const CRITIC_LOSS: &str = "explore_learner_critic_loss";
+/// Eq. 5 actor loss of the newest update (= -mean Q(s, mu(s))).
+pub const ACTOR_LOSS: &str = "explore_learner_actor_loss";
+/// Mean Q(s, a) of the newest minibatch's own actions.
+pub const MEAN_Q: &str = "explore_learner_mean_q";
+/// Time of one update (critic and actor steps, soft update), seconds, histogram.
+pub const UPDATE_SECONDS: &str = "explore_learner_update_seconds";
+/// Time the update thread waited for the next minibatch from the replay feed, seconds,
+/// histogram.
+pub const MINIBATCH_WAIT_SECONDS: &str = "explore_learner_minibatch_wait_seconds";
+/// Newest published policy version.
+pub const WEIGHT_VERSION: &str = "explore_learner_weight_version";
+/// The learner's update count minus the policy version that chose a sampled transition's
+/// action, updates, histogram (up to [`POLICY_LAG_ROWS_MAX`] rows per minibatch).
+pub const POLICY_LAG_UPDATES: &str = "explore_learner_policy_lag_updates";
+/// Episodes counted toward the budget.
+pub const EPISODES_TOTAL: &str = "explore_learner_episodes_total";
+/// Mean return of the stop rule's window.
+pub const STOP_WINDOW_MEAN_RETURN: &str = "explore_learner_stop_window_mean_return";
+/// Minibatches refused as malformed.
+pub const MALFORMED_BATCHES_TOTAL: &str = "explore_learner_malformed_batches_total";
+/// Sample streams from replay opened after the first (replay restarted or a stream broke).
+pub const REPLAY_RECONNECTS_TOTAL: &str = "explore_learner_replay_reconnects_total";
+/// 1 when this process resumed from a checkpoint (`--resume`), 0 for a fresh start.
+pub const RESUMED: &str = "explore_learner_resumed";
+/// Checkpoints written.
+pub const CHECKPOINTS_TOTAL: &str = "explore_learner_checkpoints_total";
+
+/// Rows of one minibatch whose policy lag is observed. Rows are drawn uniformly by replay, so
+/// the first rows are a uniform sample of the sampled transitions; the bound keeps the cost per
+/// update small whatever the minibatch size.
+pub const POLICY_LAG_ROWS_MAX: usize = 16;
+
+/// Bounds of the policy-lag histogram, updates.
+pub const POLICY_LAG_BUCKETS: &[f64] = &[
+    0.0,
+    1.0,
+    2.0,
+    5.0,
+    10.0,
+    20.0,
+    50.0,
+    100.0,
+    200.0,
+    500.0,
+    1_000.0,
+    2_000.0,
+    5_000.0,
+    10_000.0,
+    20_000.0,
+    50_000.0,
+    100_000.0,
+    1_000_000.0,
+];
+
+/// The learner's histograms and their buckets, for [`proto::metrics::install`].
+pub fn buckets() -> Vec<(&'static str, &'static [f64])> {
+    vec![
+        (UPDATE_SECONDS, proto::metrics::DURATION_BUCKETS_S),
+        (MINIBATCH_WAIT_SECONDS, proto::metrics::DURATION_BUCKETS_S),
+        (POLICY_LAG_UPDATES, POLICY_LAG_BUCKETS),
+    ]
+}
+
+/// Installs the exporter on `address` with `role="learner"`.
+pub fn install(address: std::net::SocketAddr) -> Result<(), proto::metrics::MetricsError> {
+    proto::metrics::install(&proto::metrics::ExporterSpec {
+        address,
+        field: "learner.metrics_address".into(),
+        role: proto::metrics::Role::Learner,
+        labels: Vec::new(),
+        buckets: buckets(),
+    })
+}
+
+/// The update thread's handles, registered once. No-ops without an exporter.
+pub struct LearnerMetrics {
+    pub(crate) updates: Counter,
+    pub(crate) critic_loss: Gauge,
+    pub(crate) actor_loss: Gauge,
+    pub(crate) mean_q: Gauge,
+    pub(crate) update_seconds: Histogram,
+    pub(crate) minibatch_wait_seconds: Histogram,
+    pub(crate) weight_version: Gauge,
+    pub(crate) policy_lag: Histogram,
+    pub(crate) episodes: Counter,
+    pub(crate) stop_window_mean_return: Gauge,
+    pub(crate) malformed_batches: Counter,
+    pub(crate) checkpoints: Counter,
+}
+
+impl LearnerMetrics {
+    /// Describes the metrics and registers the update thread's handles.
+    pub fn register() -> Self {
+        describe_counter!(UPDATES_TOTAL, "DDPG updates done by this learner process.");
+        describe_gauge!(CRITIC_LOSS, "Critic loss (Eq. 3) of the newest update.");
+        describe_gauge!(ACTOR_LOSS, "Actor loss (Eq. 5, -mean Q(s, mu(s))) of the newest update.");
+        describe_gauge!(MEAN_Q, "Mean Q(s, a) of the newest minibatch's own actions.");
+        describe_histogram!(UPDATE_SECONDS, Unit::Seconds, "Time of one DDPG update, seconds.");
+        describe_histogram!(
+            MINIBATCH_WAIT_SECONDS,
+            Unit::Seconds,
+            "Time the update thread waited for the next minibatch from replay, seconds."
+        );
+        describe_gauge!(WEIGHT_VERSION, "Newest policy version published to the actors.");
+        describe_histogram!(
+            POLICY_LAG_UPDATES,
+            "Learner update count minus the policy version that acted, per sampled transition (first 16 rows per batch)."
+        );
+        describe_counter!(EPISODES_TOTAL, "Episodes counted toward the episode budget.");
+        describe_gauge!(STOP_WINDOW_MEAN_RETURN, "Mean return of the stop rule's window of recent episodes.");
+        describe_counter!(MALFORMED_BATCHES_TOTAL, "Minibatches refused as malformed.");
+        describe_counter!(REPLAY_RECONNECTS_TOTAL, "Sample streams from replay opened after the first.");
+        describe_gauge!(RESUMED, "1 when this learner process resumed from a checkpoint, 0 for a fresh start.");
+        describe_counter!(CHECKPOINTS_TOTAL, "Checkpoints written.");
+        Self {
+            updates: counter!(UPDATES_TOTAL),
+            critic_loss: gauge!(CRITIC_LOSS),
+            actor_loss: gauge!(ACTOR_LOSS),
+            mean_q: gauge!(MEAN_Q),
+            update_seconds: histogram!(UPDATE_SECONDS),
+            minibatch_wait_seconds: histogram!(MINIBATCH_WAIT_SECONDS),
+            weight_version: gauge!(WEIGHT_VERSION),
+            policy_lag: histogram!(POLICY_LAG_UPDATES),
+            episodes: counter!(EPISODES_TOTAL),
+            stop_window_mean_return: gauge!(STOP_WINDOW_MEAN_RETURN),
+            malformed_batches: counter!(MALFORMED_BATCHES_TOTAL),
+            checkpoints: counter!(CHECKPOINTS_TOTAL),
+        }
+    }
+
+    /// Observes the policy lag of up to [`POLICY_LAG_ROWS_MAX`] rows at `updates` (a version
+    /// newer than the learner's, after a resume from an older checkpoint, counts as 0).
+    pub fn observe_policy_lag(&self, updates: u64, row_versions: &[u64]) {
+        for &version in row_versions.iter().take(POLICY_LAG_ROWS_MAX) {
+            self.policy_lag.record(updates.saturating_sub(version) as f64);
+        }
+    }
+}

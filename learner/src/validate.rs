@@ -1,0 +1,166 @@
+//! Periodic validation while training: the current policy, without noise, on a fixed set of
+//! validation episodes of the run's own world (for procedural rooms: seeds with
+//! [`VALIDATION_SEED_BIT`] set, which training's seeds never have, nor the evaluation's held-out
+//! ones). The best-scoring policy so far is kept as `<run-dir>/best/ckpt-<updates>.bin`, so a
+//! policy that gets worse late in training does not cost the run its result.
+//!
+//! Score = mean coverage - share of episodes with a collision.
+
+use crate::checkpoint::{write_checkpoint, LearnerCheckpoint};
+use anyhow::{Context, Result};
+use ddpg::Policy;
+use rayon::prelude::*;
+use sim::config::SimConfig;
+use sim::env::{Env, MapSource, Start};
+use sim::explore::Explorer;
+use std::io::Write;
+use std::path::{Path, PathBuf};
+use std::time::{Duration, Instant};
+
+/// Validation episode seeds have this bit set (and [`sim::HELD_OUT_SEED_BIT`] clear).
+pub const VALIDATION_SEED_BIT: u64 = 1 << 62;
+
+/// A deterministic policy as an explorer: mu(observation), no noise.
+#[derive(Debug, Clone)]
+pub struct PolicyController {
+    policy: Policy,
+    action: [f32; 2],
+}
+
+impl PolicyController {
+    /// Wraps a policy.
+    pub fn new(policy: Policy) -> Self {
+        Self { policy, action: [0.0; 2] }
+    }
+    /// The policy version (learner updates) of its weights.
+    pub fn version(&self) -> u64 {
+        self.policy.version()
+    }
+}
+
+impl Explorer for PolicyController {
+    fn name(&self) -> &'static str {
+        "ddpg"
+    }
+    fn reset(&mut self, _env: &Env, _seed: u64) {}
+    fn act(&mut self, env: &Env) -> [f32; 2] {
+        self.policy.act(env.observation(), 1, &mut self.action);
+        self.action
+    }
+}
+
+/// One validation round's numbers.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Validation {
+    /// Mean final coverage, 0..1.
+    pub coverage_mean: f64,
+    /// Worst final coverage, 0..1.
+    pub coverage_worst: f64,
+    /// Share of episodes with a blocked step or a bump.
+    pub collision_rate: f64,
+    /// coverage_mean - collision_rate.
+    pub score: f64,
+}
+
+/// Runs validation rounds on schedule and keeps the best policy.
+pub struct Validator {
+    sim: SimConfig,
+    source: MapSource,
+    seeds: Vec<u64>,
+    every: Duration,
+    last: Instant,
+    best: Option<f64>,
+    dir: PathBuf,
+    log: std::fs::File,
+}
+
+impl Validator {
+    /// `None` when `learner.validate_episodes` is 0.
+    pub fn new(sim: SimConfig, base_dir: &Path, episodes: u32, every_s: f64, run_dir: &Path) -> Result<Option<Self>> {
+        if episodes == 0 {
+            return Ok(None);
+        }
+        let source = sim::load_map_source(&sim, &sim.world.map, base_dir).context("validation map")?;
+        let seeds =
+            (0..episodes as u64).map(|i| VALIDATION_SEED_BIT | (i.wrapping_mul(0x9E37_79B9_7F4A_7C15) >> 2)).collect();
+        let path = run_dir.join("validation.csv");
+        let new = !path.exists();
+        let mut log = std::fs::OpenOptions::new()
+            .create(true)
+            .append(true)
+            .open(&path)
+            .with_context(|| format!("opening {}", path.display()))?;
+        if new {
+            writeln!(log, "updates,elapsed_s,coverage_mean,coverage_worst,collision_rate,score,best")?;
+        }
+        Ok(Some(Self {
+            sim,
+            source,
+            seeds,
+            every: Duration::from_secs_f64(every_s),
+            last: Instant::now(),
+            best: None,
+            dir: run_dir.join("best"),
+            log,
+        }))
+    }
+
+    /// Whether a round is due.
+    pub fn due(&self) -> bool {
+        self.last.elapsed() >= self.every
+    }
+
+    /// Runs the episodes (in parallel) for `policy`.
+    pub fn evaluate(&self, policy: &Policy) -> Result<Validation> {
+        let results: Vec<Result<(f64, bool)>> = self
+            .seeds
+            .par_iter()
+            .map(|&seed| {
+                let mut env = Env::new(&self.sim, self.source.clone())?;
+                let mut controller = PolicyController::new(policy.clone());
+                let stats = sim::explore::run_episode(&mut env, seed, &Start::Random, &mut controller)?;
+                Ok((stats.coverage, stats.blocked_steps > 0 || stats.end == Some(sim::env::EndReason::Bumped)))
+            })
+            .collect();
+        let results: Vec<(f64, bool)> = results.into_iter().collect::<Result<_>>()?;
+        let n = results.len() as f64;
+        let coverage_mean = results.iter().map(|r| r.0).sum::<f64>() / n;
+        let collision_rate = results.iter().filter(|r| r.1).count() as f64 / n;
+        Ok(Validation {
+            coverage_mean,
+            coverage_worst: results.iter().map(|r| r.0).fold(f64::INFINITY, f64::min),
+            collision_rate,
+            score: coverage_mean - collision_rate,
+        })
+    }
+
+    /// A round: evaluates `policy`, logs it, and writes `checkpoint()` to `best/` when it is the
+    /// best so far. Returns the numbers and whether it was the best.
+    pub fn round(
+        &mut self,
+        policy: &Policy,
+        elapsed_s: f64,
+        checkpoint: impl FnOnce() -> Result<LearnerCheckpoint>,
+    ) -> Result<(Validation, bool)> {
+        self.last = Instant::now();
+        let v = self.evaluate(policy)?;
+        let best = self.best.is_none_or(|b| v.score > b);
+        if best {
+            self.best = Some(v.score);
+            write_checkpoint(&self.dir, &checkpoint()?, 1)?;
+        }
+        writeln!(
+            self.log,
+            "{},{:.1},{:.5},{:.5},{:.4},{:.5},{}",
+            policy.version(),
+            elapsed_s,
+            v.coverage_mean,
+            v.coverage_worst,
+            v.collision_rate,
+            v.score,
+            best as u8
+        )?;
+        self.log.flush()?;
+        Ok((v, best))
+    }
+}
