@@ -32,6 +32,8 @@ pub struct EpisodeSpec {
     pub seed: u64,
     /// Whether to keep the path picture.
     pub figure: bool,
+    /// Record the episode to this MCAP file.
+    pub record: Option<std::path::PathBuf>,
 }
 
 /// What one episode did.
@@ -88,14 +90,47 @@ pub fn run_episode(
 ) -> anyhow::Result<EpisodeResult> {
     let mut env = Env::new(config, spec.source.clone())?;
     let (mut to_90, mut to_99) = (None, None);
-    let stats = sim::explore::run_episode_with(&mut env, spec.seed, &spec.start, controller, |_, outcome| {
-        if to_90.is_none() && outcome.info.coverage >= 0.9 {
-            to_90 = Some(outcome.info.step_index);
+    let mut recorder = None;
+    let mut record_error = None;
+    let stats = sim::explore::run_episode_with(&mut env, spec.seed, &spec.start, controller, |env, step| match step {
+        None => {
+            if let Some(path) = &spec.record {
+                let meta = recording::EpisodeMeta {
+                    actor_id: 0,
+                    env_id: 0,
+                    episode_id: 0,
+                    seed: spec.seed,
+                    map_name: spec.map.clone(),
+                    policy_version: 0,
+                    start_time_ns: recording::unix_time_ns(),
+                };
+                match recording::EpisodeRecorder::create(path, env, &recording::RecorderConfig::default(), &meta) {
+                    Ok(r) => recorder = Some(r),
+                    Err(e) => record_error = Some(e),
+                }
+            }
         }
-        if to_99.is_none() && outcome.info.coverage >= 0.99 {
-            to_99 = Some(outcome.info.step_index);
+        Some((action, outcome)) => {
+            if to_90.is_none() && outcome.info.coverage >= 0.9 {
+                to_90 = Some(outcome.info.step_index);
+            }
+            if to_99.is_none() && outcome.info.coverage >= 0.99 {
+                to_99 = Some(outcome.info.step_index);
+            }
+            if let Some(r) = recorder.as_mut() {
+                if let Err(e) = r.record_step(env, action, outcome) {
+                    record_error = Some(e);
+                    recorder = None;
+                }
+            }
         }
     })?;
+    if let Some(e) = record_error {
+        anyhow::bail!("recording {}: {e}", spec.map);
+    }
+    if let Some(r) = recorder {
+        r.finish()?;
+    }
     let start = env.path()[0];
     let figure_png =
         spec.figure.then(|| sim::render::render_png(&env.world().truth, Some(env.occupancy()), env.path(), 3));

@@ -91,6 +91,9 @@ struct RunArgs {
     /// Path figures kept per map group (written with --out).
     #[arg(long, default_value_t = 1)]
     figures: usize,
+    /// Episodes recorded per map group as MCAP (Foxglove) into <out>/recordings/ (needs --out).
+    #[arg(long, default_value_t = 0)]
+    record: usize,
     /// Worker threads (default: all cores).
     #[arg(long)]
     threads: Option<usize>,
@@ -136,6 +139,12 @@ fn mix(seed: u64, k: u64) -> u64 {
     z ^ (z >> 31)
 }
 
+/// `<out>/recordings/<group>-<index>-<seed>.mcap` for the first `--record` episodes of a group.
+fn record_path(args: &RunArgs, group: &str, index: usize, seed: u64) -> Option<PathBuf> {
+    let out = args.out.as_ref()?;
+    (index < args.record).then(|| out.join("recordings").join(format!("{group}-{index}-{seed}.mcap")))
+}
+
 fn specs(args: &RunArgs, config: &SimConfig, base_dir: &Path) -> Result<Vec<EpisodeSpec>> {
     let mut specs = Vec::new();
     for (g, name) in args.maps.split(',').map(str::trim).filter(|s| !s.is_empty()).enumerate() {
@@ -151,6 +160,7 @@ fn specs(args: &RunArgs, config: &SimConfig, base_dir: &Path) -> Result<Vec<Epis
                     start: Start::Random,
                     seed,
                     figure: i < args.figures,
+                    record: record_path(args, "heldout", i, seed),
                 });
             }
             continue;
@@ -170,6 +180,7 @@ fn specs(args: &RunArgs, config: &SimConfig, base_dir: &Path) -> Result<Vec<Epis
                 start: Start::Pose(p),
                 seed: mix(args.seed, 0) >> 1,
                 figure: kept < args.figures,
+                record: record_path(args, &group, kept, mix(args.seed, 0) >> 1),
             });
             kept += 1;
         }
@@ -182,6 +193,7 @@ fn specs(args: &RunArgs, config: &SimConfig, base_dir: &Path) -> Result<Vec<Epis
                 start: Start::Random,
                 seed: mix(args.seed, (g as u64 + 1) * 100_000 + k as u64) >> 1,
                 figure: kept < args.figures,
+                record: record_path(args, &group, kept, mix(args.seed, (g as u64 + 1) * 100_000 + k as u64) >> 1),
             });
             kept += 1;
         }
@@ -222,7 +234,13 @@ fn run(args: RunArgs) -> Result<()> {
             SimConfig::from_toml_str(&file.to_toml(), &path.display().to_string(), proto::sections::ALL_SECTIONS)?;
         (sim, path.parent().unwrap_or(Path::new(".")).to_path_buf(), None)
     };
+    if args.record > 0 && args.out.is_none() {
+        bail!("--record needs --out (recordings go to <out>/recordings/)");
+    }
     let specs = specs(&args, &sim_config, &base_dir)?;
+    if let Some(out) = args.out.as_ref().filter(|_| args.record > 0) {
+        std::fs::create_dir_all(out.join("recordings")).with_context(|| format!("creating {}", out.display()))?;
+    }
     let pool = rayon::ThreadPoolBuilder::new().num_threads(args.threads.unwrap_or(0)).build()?;
     let bar = if args.quiet { ProgressBar::hidden() } else { ProgressBar::new(specs.len() as u64) };
     bar.set_style(

@@ -49,6 +49,7 @@ fn spec(truth: GroundTruth, config: &SimConfig, x: f64, y: f64, figure: bool) ->
         start: Start::Pose(pose(x, y, 0.0)),
         seed: 3,
         figure,
+        record: None,
     }
 }
 
@@ -149,7 +150,7 @@ fn cli_writes_tables_files_and_figures() {
     let out = dir.path().join("random");
     let run = eval_bin()
         .args(["run", "--controller", "random", "--maps", "simple,heldout", "--heldout", "1", "--episodes", "1"])
-        .args(["--set", "episode.max_steps=40", "--quiet", "--out"])
+        .args(["--set", "episode.max_steps=40", "--record", "1", "--quiet", "--out"])
         .arg(&out)
         .output()
         .unwrap();
@@ -167,6 +168,14 @@ fn cli_writes_tables_files_and_figures() {
     assert_eq!(figures.len(), 2, "one per map group");
     for f in figures {
         assert!(f.unwrap().metadata().unwrap().len() > 1000);
+    }
+
+    // --record 1: the first episode of each group, readable back with its steps.
+    let recordings: Vec<_> = std::fs::read_dir(out.join("recordings")).unwrap().map(|e| e.unwrap().path()).collect();
+    assert_eq!(recordings.len(), 2, "{recordings:?}");
+    for path in &recordings {
+        let info = recording::read_info(path).unwrap();
+        assert!(info.channels.iter().any(|c| c.topic == "/scan" && c.message_count > 1), "{info}");
     }
 
     let csv_path = dir.path().join("episodes.csv");

@@ -553,22 +553,23 @@ pub enum EpisodeError {
 }
 
 /// Resets `env` with `seed` and `start`, resets `controller`, and steps until the episode ends
-/// (bounded by the step budget), calling `on_step` after every step. Non-finite actions become
-/// `[0, 0]`.
+/// (bounded by the step budget). `on_step` is called after the reset with `None` and after
+/// every step with the action and its outcome. Non-finite actions become `[0, 0]`.
 pub fn run_episode_with(
     env: &mut Env,
     seed: u64,
     start: &crate::env::Start,
     controller: &mut dyn Explorer,
-    mut on_step: impl FnMut(&Env, &crate::env::StepOutcome),
+    mut on_step: impl FnMut(&Env, Option<([f32; 2], &crate::env::StepOutcome)>),
 ) -> Result<crate::env::EpisodeStats, EpisodeError> {
     env.reset(seed, start)?;
     controller.reset(env, seed);
+    on_step(env, None);
     while env.episode().end.is_none() {
         let action = controller.act(env);
         let action = if action.iter().all(|a| a.is_finite()) { action } else { [0.0, 0.0] };
         let outcome = env.step(action)?;
-        on_step(env, &outcome);
+        on_step(env, Some((action, &outcome)));
     }
     Ok(env.episode().clone())
 }

@@ -396,11 +396,13 @@ async fn server_stores_shared_memory_transitions_and_streams_batches() {
     // Full batches whose rows decode to the published values; a later episode rides along.
     let mut full_batches = 0;
     let mut late_episode_seen = false;
-    for n in 0..200 {
+    // Bounded well above what can be in flight: besides the prefetched batches, HTTP/2 flow
+    // control windows hold many small batches between the server and this reader.
+    for n in 0..5_000 {
         if n == 3 {
             episode_publisher.send_copy(episode(1, 9, END_EXPLORED)).unwrap();
             notifier.notify().unwrap();
-            // Queued before the batches that follow are drawn (only the prefetched ones precede it).
+            // Queued before the batches drawn from now on (those in flight precede it).
             stats_until(&mut client, |s| s.episodes_total >= 3).await;
         }
         let batch = tokio::time::timeout(Duration::from_secs(20), stream.message()).await.unwrap().unwrap().unwrap();
