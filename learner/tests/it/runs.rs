@@ -157,3 +157,37 @@ async fn the_update_bound_stops_a_run() {
         list_checkpoints(&run_dir.path().join("checkpoints")).unwrap().into_iter().map(|c| c.0).collect();
     assert_eq!(kept, vec![5, 7]);
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_wall_time_stops_a_run_and_validation_keeps_the_best_policy() {
+    let run_dir = tempfile::tempdir().unwrap();
+    let (replay, controls) = fake_replay::start(4).await;
+    controls.gate.send_replace(true);
+    // Validation every second on 2 small rooms (the tiny config's 4-beam robot, 20 steps).
+    let config = config(
+        replay,
+        &[
+            "learner.wall_time_max_s=3.5",
+            "learner.validate_episodes=2",
+            "learner.validate_every_s=1.0",
+            "episode.max_steps=20",
+        ],
+    );
+    let started = std::time::Instant::now();
+    let summary = learner::run(config.clone(), run_dir.path(), false, StopHandle::new()).await.unwrap();
+    assert_eq!(summary.stop_reason, StopReason::WallTime);
+    assert!(started.elapsed().as_secs_f64() >= 3.5);
+    assert_eq!(read_summary(run_dir.path())["stop_reason"], "wall_time");
+    let log = std::fs::read_to_string(run_dir.path().join("validation.csv")).unwrap();
+    let rows: Vec<&str> = log.lines().skip(1).collect();
+    assert!(rows.len() >= 2, "{log}");
+    assert!(rows[0].ends_with(",1"), "the first round is the best so far: {log}");
+    // best/ holds exactly one checkpoint: the best round's, which loads as an agent.
+    let best = list_checkpoints(&run_dir.path().join("best")).unwrap();
+    assert_eq!(best.len(), 1);
+    let best_updates: Vec<u64> =
+        rows.iter().filter(|r| r.ends_with(",1")).map(|r| r.split(',').next().unwrap().parse().unwrap()).collect();
+    assert_eq!(best[0].0, *best_updates.last().unwrap());
+    let checkpoint = learner::checkpoint::read_checkpoint(&best[0].1).unwrap();
+    ddpg::Agent::from_checkpoint_bytes(&config.agent, &config.noise, &checkpoint.agent).unwrap();
+}
