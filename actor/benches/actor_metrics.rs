@@ -128,23 +128,15 @@ fn run_ticks(
         let mut count = 0;
         for env_id in 0..k {
             let outcome = *outcomes[env_id].as_ref().expect("step");
-            let mut record = Transition::zeroed();
-            record.env_id = env_id as u32;
-            record.step_index = outcome.info.step_index;
-            record.episode_id = episode_counters[env_id];
-            record.sequence = sequence;
-            record.obs_dim = obs_dim as u32;
-            record.flags = if outcome.terminal {
-                records::FLAG_TERMINAL
-            } else if outcome.truncated {
-                records::FLAG_TRUNCATED
-            } else {
-                0
+            let ids = actor::TransitionIds {
+                actor_id: 0,
+                env_id: env_id as u32,
+                episode_id: episode_counters[env_id],
+                sequence,
+                policy_version: 0,
             };
-            record.reward = outcome.reward as f32;
-            record.action = env_actions[env_id];
-            record.obs[..obs_dim].copy_from_slice(&observations[env_id * obs_dim..(env_id + 1) * obs_dim]);
-            record.next_obs[..obs_dim].copy_from_slice(batch.envs()[env_id].observation());
+            let obs = &observations[env_id * obs_dim..(env_id + 1) * obs_dim];
+            let record = actor::transition(ids, obs, env_actions[env_id], &outcome, batch.envs()[env_id].observation());
             if record.validate().is_ok() {
                 records_out[count] = record;
                 count += 1;

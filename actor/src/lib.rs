@@ -68,6 +68,51 @@ impl ActorSummary {
     }
 }
 
+/// Who produced a transition.
+#[derive(Debug, Clone, Copy)]
+pub struct TransitionIds {
+    /// The actor.
+    pub actor_id: u32,
+    /// The env within the actor.
+    pub env_id: u32,
+    /// The env's episode counter.
+    pub episode_id: u64,
+    /// The actor's running transition count.
+    pub sequence: u64,
+    /// The policy version that chose the action.
+    pub policy_version: u64,
+}
+
+/// The record of one env step: `obs` before, `action`, the outcome, `next_obs` after.
+pub fn transition(
+    ids: TransitionIds,
+    obs: &[f32],
+    action: [f32; 2],
+    outcome: &StepOutcome,
+    next_obs: &[f32],
+) -> Transition {
+    let mut record = Transition::zeroed();
+    record.actor_id = ids.actor_id;
+    record.env_id = ids.env_id;
+    record.step_index = outcome.info.step_index;
+    record.episode_id = ids.episode_id;
+    record.sequence = ids.sequence;
+    record.policy_version = ids.policy_version;
+    record.obs_dim = obs.len() as u32;
+    record.flags = if outcome.terminal {
+        records::FLAG_TERMINAL
+    } else if outcome.truncated {
+        records::FLAG_TRUNCATED
+    } else {
+        0
+    };
+    record.reward = outcome.reward as f32;
+    record.action = action;
+    record.obs[..obs.len()].copy_from_slice(obs);
+    record.next_obs[..next_obs.len()].copy_from_slice(next_obs);
+    record
+}
+
 /// The seed of episode `episode` of env `env` of actor `actor` in a run seeded `run_seed`
 /// (SplitMix64 of the parts: distinct streams, same seeds on a rerun). The top bit is always
 /// clear: seeds with it set ([`sim::HELD_OUT_SEED_BIT`]) are the evaluation's held-out maps,
@@ -221,25 +266,15 @@ pub fn run(config: ActorConfig, run_dir: PathBuf, stop: Arc<AtomicBool>) -> Resu
             };
             summary.env_steps += 1;
             let env = &batch.envs()[env_id];
-            let mut record = Transition::zeroed();
-            record.actor_id = actor_id;
-            record.env_id = env_id as u32;
-            record.step_index = outcome.info.step_index;
-            record.episode_id = episode_counters[env_id];
-            record.sequence = sequence;
-            record.policy_version = version;
-            record.obs_dim = obs_dim as u32;
-            record.flags = if outcome.terminal {
-                records::FLAG_TERMINAL
-            } else if outcome.truncated {
-                records::FLAG_TRUNCATED
-            } else {
-                0
+            let ids = TransitionIds {
+                actor_id,
+                env_id: env_id as u32,
+                episode_id: episode_counters[env_id],
+                sequence,
+                policy_version: version,
             };
-            record.reward = outcome.reward as f32;
-            record.action = env_actions[env_id];
-            record.obs[..obs_dim].copy_from_slice(&observations[env_id * obs_dim..(env_id + 1) * obs_dim]);
-            record.next_obs[..obs_dim].copy_from_slice(env.observation());
+            let obs = &observations[env_id * obs_dim..(env_id + 1) * obs_dim];
+            let record = transition(ids, obs, env_actions[env_id], &outcome, env.observation());
             if let Err(error) = record.validate() {
                 summary.transitions_invalid += 1;
                 tracing::warn!(actor_id, env_id, %error, "transition failed its check; not published");

@@ -23,10 +23,7 @@ struct Cli {
 }
 
 fn main() {
-    tracing_subscriber::fmt()
-        .with_env_filter(tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into()))
-        .with_writer(std::io::stderr)
-        .init();
+    proto::init_logging();
     let cli = Cli::parse();
     let result = actor::config::ActorConfig::load(&cli.config, &cli.sets, cli.actor_id).and_then(|config| {
         // Metrics first: the loop's handles bind to the installed exporter.

@@ -2,9 +2,7 @@
 //! exploration noise on the env's observation.
 
 use anyhow::{bail, Context, Result};
-use ddpg::{Agent, AgentConfig, NoiseConfig};
-use proto::runfile::RunFile;
-use sim::config::SimConfig;
+use ddpg::Agent;
 use std::path::{Path, PathBuf};
 
 /// The deterministic policy mu(s) of a checkpoint (shared with the learner's validation).
@@ -51,19 +49,9 @@ pub fn load(
             bail!("no configuration for checkpoint {}: pass --config (the run's TOML file)", checkpoint_path.display())
         }
     };
-    let run_file = RunFile::load(&config_file, overrides)?;
-    let agent: AgentConfig = run_file.section("agent")?;
-    let noise: NoiseConfig = run_file.section("noise")?;
-    let resolved_toml = run_file.to_toml();
-    let sim = SimConfig::from_toml_str(&resolved_toml, &run_file.file, proto::sections::ALL_SECTIONS)?;
-    if agent.obs_dim != sim.observation_dim() {
-        bail!(
-            "{}: agent.obs_dim ({}) must equal the observation size of [laser] and [observation] ({})",
-            config_file.display(),
-            agent.obs_dim,
-            sim.observation_dim()
-        );
-    }
+    // The learner's own loading: every section checked, the agent against the simulator.
+    let config = learner::LearnerConfig::load(&config_file, overrides)?;
+    let (agent, noise, resolved_toml) = (config.agent, config.noise, config.resolved_toml);
     let agent = Agent::from_checkpoint_bytes(&agent, &noise, &checkpoint.agent).with_context(|| {
         format!("checkpoint {} does not match {}", checkpoint_path.display(), config_file.display())
     })?;

@@ -57,14 +57,7 @@ async fn watch_signals(stop: StopHandle) {
 }
 
 fn main() -> ExitCode {
-    tracing_subscriber::fmt()
-        .with_writer(std::io::stderr)
-        .with_ansi(std::io::IsTerminal::is_terminal(&std::io::stderr()))
-        .with_env_filter(
-            tracing_subscriber::EnvFilter::try_from_default_env()
-                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info")),
-        )
-        .init();
+    proto::init_logging();
     let cli = Cli::parse();
     let config = match LearnerConfig::load(&cli.config, &cli.sets) {
         Ok(config) => config,

@@ -14,3 +14,16 @@ pub mod v1 {
     #![allow(missing_docs, clippy::all)]
     tonic::include_proto!("explore.v1");
 }
+
+/// The processes' logging: to stderr, `RUST_LOG` filter (default `info`), colours only on a
+/// terminal.
+pub fn init_logging() {
+    tracing_subscriber::fmt()
+        .with_writer(std::io::stderr)
+        .with_ansi(std::io::IsTerminal::is_terminal(&std::io::stderr()))
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_default_env()
+                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info")),
+        )
+        .init();
+}

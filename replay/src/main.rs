@@ -38,14 +38,7 @@ fn shutdown_signal() -> anyhow::Result<impl std::future::Future<Output = ()> + S
 
 fn main_result() -> anyhow::Result<()> {
     let cli = Cli::parse();
-    tracing_subscriber::fmt()
-        .with_writer(std::io::stderr)
-        .with_ansi(std::io::IsTerminal::is_terminal(&std::io::stderr()))
-        .with_env_filter(
-            tracing_subscriber::EnvFilter::try_from_default_env()
-                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info")),
-        )
-        .init();
+    proto::init_logging();
     // The config error already names the file and the field: no extra context.
     let config = replay::ReplayConfig::load(&cli.config, &cli.sets, Some(cli.run_dir))?;
     // Metrics first (their own thread): the store's handles bind to the installed exporter.

@@ -411,9 +411,7 @@ impl Env {
                 continue;
             }
             let target = f.planner.lookahead(goal, o.lookahead_m, &mut f.path).unwrap_or(at);
-            let offset = target - at;
-            let bearing =
-                if offset.norm() < 1e-9 { 0.0 } else { offset.y.atan2(offset.x) - self.pose.rotation.angle() };
+            let bearing = if (target - at).norm() < 1e-9 { 0.0 } else { crate::explore::bearing(&self.pose, &target) };
             features = [bearing.sin() as f32, bearing.cos() as f32, (distance_m / o.distance_scale_m).min(1.0) as f32];
             break;
         }

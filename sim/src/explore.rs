@@ -73,7 +73,7 @@ impl PathFollower {
         let pose = env.pose();
         let offset = target - Point2::from(pose.translation.vector);
         let distance = offset.norm();
-        let error = wrap(offset.y.atan2(offset.x) - pose.rotation.angle());
+        let error = bearing(pose, target);
         let w = (error / robot.step_s).clamp(-robot.w_max_radps, robot.w_max_radps);
         let mut v: f64 = if error.abs() > self.turn_in_place_rad {
             0.0

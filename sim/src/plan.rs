@@ -41,8 +41,6 @@ pub struct Frontier {
     pub distance_m: f64,
     /// Frontier cells in the cluster.
     pub size: u32,
-    /// Centroid of the cluster's cells, world metres.
-    pub centroid: Point2<f64>,
 }
 
 /// The coarse planning grid over one map, rebuilt from the occupancy map by [`Planner::update`].
@@ -217,10 +215,6 @@ impl Planner {
     pub fn unknown_cells(&self, cell: usize) -> u32 {
         self.unknown[cell] as u32
     }
-    /// Map cells per coarse cell.
-    pub fn cells_per_cell(&self) -> u32 {
-        (self.factor * self.factor) as u32
-    }
 
     /// Whether `cell` is a (non-blacklisted) frontier.
     pub fn is_frontier(&self, cell: usize) -> bool {
@@ -357,9 +351,11 @@ impl Planner {
         self.path_to(goal, path);
         let from = self.center(*path.first()?);
         let mut best = path[1.min(path.len() - 1)];
-        for &c in path.iter().skip(2) {
+        for (i, &c) in path.iter().enumerate().skip(2) {
+            // Only the path up to `c` may excuse a non-traversable cell on the line (and keeps
+            // the check proportional to the lookahead, not to the whole path).
             if self.dist[c] as f64 / ORTHOGONAL as f64 * self.cell_m > lookahead_m
-                || !self.line_clear(&from, &self.center(c), path)
+                || !self.line_clear(&from, &self.center(c), &path[..=i])
             {
                 break;
             }
@@ -392,10 +388,9 @@ impl Planner {
             let id = out.len() as u32;
             label[seed] = id;
             stack.push(seed);
-            let (mut size, mut sum, mut goal) = (0u32, Vector2::zeros(), seed);
+            let (mut size, mut goal) = (0u32, seed);
             while let Some(c) = stack.pop() {
                 size += 1;
-                sum += self.center(c).coords;
                 if self.dist[c] < self.dist[goal] {
                     goal = c;
                 }
@@ -414,12 +409,7 @@ impl Planner {
                     }
                 }
             }
-            out.push(Frontier {
-                goal,
-                distance_m: self.distance_m(goal).unwrap_or(f64::INFINITY),
-                size,
-                centroid: Point2::from(sum / size as f64),
-            });
+            out.push(Frontier { goal, distance_m: self.distance_m(goal).unwrap_or(f64::INFINITY), size });
         }
         out
     }
