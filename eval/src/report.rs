@@ -14,7 +14,8 @@ fn read_groups(dir: &Path) -> Result<Vec<GroupSummary>> {
 }
 
 /// One markdown row per `(label, folder)`; columns are the map groups in the first folder's
-/// order: mean / worst coverage, collision rate and mean metres per group, then the training
+/// order: mean / worst coverage, collision rate, mean metres and coverage per metre (% of the
+/// map per metre driven) per group, then the training
 /// wall time from the folder's `training_s` file (`-` without one).
 pub fn markdown(rows: &[(String, PathBuf)]) -> Result<String> {
     let mut tables = Vec::new();
@@ -25,7 +26,7 @@ pub fn markdown(rows: &[(String, PathBuf)]) -> Result<String> {
     let groups: Vec<String> = tables.first().map(|t| t.1.iter().map(|g| g.group.clone()).collect()).unwrap_or_default();
     let mut s = String::from("| controller |");
     for g in &groups {
-        let _ = write!(s, " {g}: mean / worst cov, coll, m |");
+        let _ = write!(s, " {g}: mean / worst cov, coll, m, %/m |");
     }
     s.push_str(" training wall time |\n|---|");
     for _ in &groups {
@@ -39,11 +40,12 @@ pub fn markdown(rows: &[(String, PathBuf)]) -> Result<String> {
                 Some(x) => {
                     let _ = write!(
                         s,
-                        " {:.1} / {:.1} %, {:.0} %, {:.0} m |",
+                        " {:.1} / {:.1} %, {:.0} %, {:.0} m, {:.2} |",
                         100.0 * x.coverage_mean,
                         100.0 * x.coverage_worst,
                         100.0 * x.collision_rate,
-                        x.distance_mean_m
+                        x.distance_mean_m,
+                        x.coverage_pct_per_m
                     );
                 }
                 None => s.push_str(" - |"),

@@ -178,6 +178,25 @@ fn cli_writes_tables_files_and_figures() {
         assert!(info.channels.iter().any(|c| c.topic == "/scan" && c.message_count > 1), "{info}");
     }
 
+    // report: one markdown row from the folder, its numbers those of summary.json.
+    let report = eval_bin().arg("report").arg(format!("random walk={}", out.display())).output().unwrap();
+    assert!(report.status.success(), "{}", String::from_utf8_lossy(&report.stderr));
+    let table = String::from_utf8_lossy(&report.stdout);
+    let lines: Vec<&str> = table.lines().collect();
+    assert_eq!(lines.len(), 3, "{table}");
+    assert!(lines[0].contains("simple: mean / worst cov, coll, m, %/m"), "{table}");
+    let simple = &summary["groups"][0];
+    let cell = format!(
+        " {:.1} / {:.1} %, {:.0} %, {:.0} m, {:.2} |",
+        100.0 * simple["coverage_mean"].as_f64().unwrap(),
+        100.0 * simple["coverage_worst"].as_f64().unwrap(),
+        100.0 * simple["collision_rate"].as_f64().unwrap(),
+        simple["distance_mean_m"].as_f64().unwrap(),
+        simple["coverage_pct_per_m"].as_f64().unwrap()
+    );
+    assert!(lines[2].starts_with(&format!("| random walk |{cell}")), "{table}\nexpected {cell}");
+    assert!(lines[2].ends_with(" - |"), "no training time: {table}");
+
     let csv_path = dir.path().join("episodes.csv");
     let mut text =
         String::from("actor_id,env_id,episode_id,return,coverage,steps,end_reason,policy_version,distance_m\n");

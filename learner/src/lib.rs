@@ -160,13 +160,7 @@ pub async fn start(
         let sim =
             sim::config::SimConfig::from_toml_str(&config.resolved_toml, &config.file, proto::sections::ALL_SECTIONS)?;
         let base_dir = Path::new(&config.file).parent().unwrap_or(Path::new(".")).to_path_buf();
-        validate::Validator::new(
-            sim,
-            &base_dir,
-            config.learner.validate_episodes,
-            config.learner.validate_every_s,
-            run_dir,
-        )?
+        validate::Validator::new(sim, &base_dir, &config.learner, run_dir)?
     };
     let mut trainer = Trainer::new(config.clone(), agent, episodes, window, log, run_dir, weights_tx, progress.clone())
         .with_validator(validator);

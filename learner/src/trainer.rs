@@ -156,6 +156,7 @@ impl Trainer {
             coverage = format!("{:.1} %", 100.0 * v.coverage_mean),
             worst = format!("{:.1} %", 100.0 * v.coverage_worst),
             collisions = format!("{:.0} %", 100.0 * v.collision_rate),
+            metres = format!("{:.0}", v.metres_mean),
             best,
             "validation"
         );

@@ -4,11 +4,13 @@
 //! ones). The best-scoring policy so far is kept as `<run-dir>/best/ckpt-<updates>.bin`, so a
 //! policy that gets worse late in training does not cost the run its result.
 //!
-//! Score = mean coverage - share of episodes with a collision.
+//! Score = mean coverage - share of episodes with a collision - `learner.validate_metre_cost` x
+//! mean metres driven (0 by default: coverage alone).
 
 use crate::checkpoint::{write_checkpoint, LearnerCheckpoint};
 use anyhow::{Context, Result};
 use ddpg::Policy;
+use proto::sections::LearnerSection;
 use rayon::prelude::*;
 use sim::config::SimConfig;
 use sim::env::{Env, MapSource, Start};
@@ -58,7 +60,9 @@ pub struct Validation {
     pub coverage_worst: f64,
     /// Share of episodes with a blocked step or a bump.
     pub collision_rate: f64,
-    /// coverage_mean - collision_rate.
+    /// Mean metres driven per episode.
+    pub metres_mean: f64,
+    /// coverage_mean - collision_rate - `learner.validate_metre_cost` x metres_mean.
     pub score: f64,
 }
 
@@ -68,6 +72,7 @@ pub struct Validator {
     source: MapSource,
     seeds: Vec<u64>,
     every: Duration,
+    metre_cost: f64,
     last: Instant,
     best: Option<f64>,
     dir: PathBuf,
@@ -76,7 +81,8 @@ pub struct Validator {
 
 impl Validator {
     /// `None` when `learner.validate_episodes` is 0.
-    pub fn new(sim: SimConfig, base_dir: &Path, episodes: u32, every_s: f64, run_dir: &Path) -> Result<Option<Self>> {
+    pub fn new(sim: SimConfig, base_dir: &Path, learner: &LearnerSection, run_dir: &Path) -> Result<Option<Self>> {
+        let episodes = learner.validate_episodes;
         if episodes == 0 {
             return Ok(None);
         }
@@ -91,13 +97,14 @@ impl Validator {
             .open(&path)
             .with_context(|| format!("opening {}", path.display()))?;
         if new {
-            writeln!(log, "updates,elapsed_s,coverage_mean,coverage_worst,collision_rate,score,best")?;
+            writeln!(log, "updates,elapsed_s,coverage_mean,coverage_worst,collision_rate,metres_mean,score,best")?;
         }
         Ok(Some(Self {
             sim,
             source,
             seeds,
-            every: Duration::from_secs_f64(every_s),
+            every: Duration::from_secs_f64(learner.validate_every_s),
+            metre_cost: learner.validate_metre_cost,
             last: Instant::now(),
             best: None,
             dir: run_dir.join("best"),
@@ -112,25 +119,28 @@ impl Validator {
 
     /// Runs the episodes (in parallel) for `policy`.
     pub fn evaluate(&self, policy: &Policy) -> Result<Validation> {
-        let results: Vec<Result<(f64, bool)>> = self
+        let results: Vec<Result<(f64, bool, f64)>> = self
             .seeds
             .par_iter()
             .map(|&seed| {
                 let mut env = Env::new(&self.sim, self.source.clone())?;
                 let mut controller = PolicyController::new(policy.clone());
                 let stats = sim::explore::run_episode(&mut env, seed, &Start::Random, &mut controller)?;
-                Ok((stats.coverage, stats.blocked_steps > 0 || stats.end == Some(sim::env::EndReason::Bumped)))
+                let collided = stats.blocked_steps > 0 || stats.end == Some(sim::env::EndReason::Bumped);
+                Ok((stats.coverage, collided, stats.distance_m))
             })
             .collect();
-        let results: Vec<(f64, bool)> = results.into_iter().collect::<Result<_>>()?;
+        let results: Vec<(f64, bool, f64)> = results.into_iter().collect::<Result<_>>()?;
         let n = results.len() as f64;
         let coverage_mean = results.iter().map(|r| r.0).sum::<f64>() / n;
         let collision_rate = results.iter().filter(|r| r.1).count() as f64 / n;
+        let metres_mean = results.iter().map(|r| r.2).sum::<f64>() / n;
         Ok(Validation {
             coverage_mean,
             coverage_worst: results.iter().map(|r| r.0).fold(f64::INFINITY, f64::min),
             collision_rate,
-            score: coverage_mean - collision_rate,
+            metres_mean,
+            score: coverage_mean - collision_rate - self.metre_cost * metres_mean,
         })
     }
 
@@ -151,12 +161,13 @@ impl Validator {
         }
         writeln!(
             self.log,
-            "{},{:.1},{:.5},{:.5},{:.4},{:.5},{}",
+            "{},{:.1},{:.5},{:.5},{:.4},{:.2},{:.5},{}",
             policy.version(),
             elapsed_s,
             v.coverage_mean,
             v.coverage_worst,
             v.collision_rate,
+            v.metres_mean,
             v.score,
             best as u8
         )?;

@@ -313,6 +313,10 @@ pub struct LearnerSection {
     pub validate_episodes: u32,
     /// Time between validation rounds, seconds.
     pub validate_every_s: f64,
+    /// A round's score is coverage_mean - collision_rate - this x mean metres driven: with
+    /// 0 coverage alone picks the best policy; a small cost prefers, among policies that see as
+    /// much, the one that drives less, 1/m.
+    pub validate_metre_cost: f64,
     /// Period of the one-line progress log, seconds.
     pub progress_period_s: f64,
     /// Longest wait for replay (connect or a batch) before the learner gives up, seconds.
@@ -335,6 +339,7 @@ impl Default for LearnerSection {
             wall_time_max_s: 0.0,
             validate_episodes: 0,
             validate_every_s: 30.0,
+            validate_metre_cost: 0.0,
             progress_period_s: 5.0,
             replay_timeout_s: 120.0,
             metrics_address: String::new(),
@@ -362,6 +367,12 @@ impl LearnerSection {
             return Err(SectionError {
                 field: "learner.validate_every_s".into(),
                 message: format!("must be in [1, 1e6], got {}", self.validate_every_s),
+            });
+        }
+        if !(self.validate_metre_cost.is_finite() && (0.0..=1.0).contains(&self.validate_metre_cost)) {
+            return Err(SectionError {
+                field: "learner.validate_metre_cost".into(),
+                message: format!("must be in [0, 1], got {}", self.validate_metre_cost),
             });
         }
         if !(self.wall_time_max_s.is_finite() && (0.0..=1.0e7).contains(&self.wall_time_max_s)) {

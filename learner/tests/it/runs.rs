@@ -170,6 +170,7 @@ async fn the_wall_time_stops_a_run_and_validation_keeps_the_best_policy() {
             "learner.wall_time_max_s=3.5",
             "learner.validate_episodes=2",
             "learner.validate_every_s=1.0",
+            "learner.validate_metre_cost=0.01",
             "episode.max_steps=20",
         ],
     );
@@ -182,6 +183,13 @@ async fn the_wall_time_stops_a_run_and_validation_keeps_the_best_policy() {
     let rows: Vec<&str> = log.lines().skip(1).collect();
     assert!(rows.len() >= 2, "{log}");
     assert!(rows[0].ends_with(",1"), "the first round is the best so far: {log}");
+    assert!(log.starts_with("updates,elapsed_s,coverage_mean,coverage_worst,collision_rate,metres_mean,score,best\n"));
+    for row in &rows {
+        // score = coverage - collisions - 0.01 x metres (the CSV's rounding aside).
+        let f: Vec<f64> = row.split(',').map(|v| v.parse().unwrap()).collect();
+        assert!(f[5] > 0.0, "the robot drove: {row}");
+        assert!((f[6] - (f[2] - f[4] - 0.01 * f[5])).abs() < 1e-4, "{row}");
+    }
     // best/ holds exactly one checkpoint: the best round's, which loads as an agent.
     let best = list_checkpoints(&run_dir.path().join("best")).unwrap();
     assert_eq!(best.len(), 1);

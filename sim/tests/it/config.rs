@@ -31,7 +31,7 @@ fn the_shipped_configs_parse() {
     expected.world.map = "procedural".into();
     expected.robot.safety_margin_m = 0.04;
     expected.reward = sim::config::RewardConfig {
-        k_linear: 0.1,
+        k_linear: -0.6,
         q_angular: -0.2,
         d_range: 0.0,
         f_explored: 0.01,
