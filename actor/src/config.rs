@@ -34,7 +34,7 @@ pub fn check_agent_matches_sim(file: &str, agent: &AgentConfig, sim: &SimConfig)
     let dim = sim.observation_dim();
     if agent.obs_dim != dim {
         bail!(
-            "{file}: agent.obs_dim ({}) must equal the observation size ({dim}: laser.beams {} + {} frontier features)",
+            "{file}: agent.obs_dim ({}) must equal the observation size ({dim}: laser.beams {} + {} [observation] features)",
             agent.obs_dim,
             sim.laser.beams,
             dim - sim.laser.beams as usize
