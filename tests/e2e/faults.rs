@@ -14,20 +14,16 @@ fn killed_actors_and_a_killed_learner_recover() {
     let dir = run_dir("faults");
     let prefix = format!("e2e-faults-{}", std::process::id());
     let (replay_port, learner_port) = (free_port(), free_port());
-    let sets: Vec<String> = vec![
-        format!("run.replay_address=\"127.0.0.1:{replay_port}\""),
-        format!("run.learner_address=\"127.0.0.1:{learner_port}\""),
-        "episode.max_steps=30".into(),
-        "actor.envs=2".into(),
-        "actor.random_steps=50".into(),
-        "actor.tick_sleep_ms=2".into(),
-        "actor.reconnect_backoff_max_ms=200".into(),
-        "replay.capacity=20000".into(),
-        "replay.sample_min_size=100".into(),
-        "learner.episode_budget=100000000".into(),
-        "learner.broadcast_every_updates=5".into(),
-        "learner.checkpoint_every_updates=20".into(),
-    ];
+    let mut sets = tiny_sets(replay_port, learner_port);
+    sets.extend(
+        [
+            "actor.tick_sleep_ms=2",
+            "actor.reconnect_backoff_max_ms=200",
+            "learner.episode_budget=100000000",
+            "learner.checkpoint_every_updates=20",
+        ]
+        .map(String::from),
+    );
     let mut replay = Process::start("replay", "replay", &dir, &prefix, &sets, &[]);
     wait_for(60, "replay to answer", || replay_stats(replay_port));
     let mut learner = Process::start("learner", "learner", &dir, &prefix, &sets, &[]);

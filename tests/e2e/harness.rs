@@ -232,3 +232,25 @@ pub fn learner_status(port: u16) -> Option<proto::v1::LearnerStatus> {
         Some(client.status(proto::v1::StatusRequest {}).await.ok()?.into_inner())
     })
 }
+
+/// The tiny run every e2e test starts from: short episodes, a small budget, small replay,
+/// frequent broadcasts. Later `--set`s override these (they apply in order).
+pub fn tiny_sets(replay_port: u16, learner_port: u16) -> Vec<String> {
+    [
+        format!("run.replay_address=\"127.0.0.1:{replay_port}\""),
+        format!("run.learner_address=\"127.0.0.1:{learner_port}\""),
+        "episode.max_steps=30".into(),
+        "actor.envs=2".into(),
+        "actor.random_steps=50".into(),
+        // Slow actors down so that weights arrive well before the episode budget is spent.
+        "actor.tick_sleep_ms=5".into(),
+        "replay.capacity=20000".into(),
+        "replay.sample_min_size=100".into(),
+        "learner.episode_budget=200".into(),
+        "learner.broadcast_every_updates=5".into(),
+        "learner.checkpoint_every_updates=100".into(),
+        "learner.progress_period_s=1.0".into(),
+    ]
+    .into_iter()
+    .collect()
+}

@@ -90,19 +90,8 @@ fn prometheus_scrapes_every_process_of_a_run() {
             a != b && b != c && a != c && ![a, b, c].iter().any(|p| metrics.contains(p))
         })
         .expect("distinct free ports");
-    let sets: Vec<String> = vec![
-        format!("run.replay_address=\"127.0.0.1:{replay_port}\""),
-        format!("run.learner_address=\"127.0.0.1:{learner_port}\""),
-        "episode.max_steps=30".into(),
-        "actor.envs=2".into(),
-        "actor.random_steps=50".into(),
-        "actor.tick_sleep_ms=5".into(),
-        "replay.capacity=20000".into(),
-        "replay.sample_min_size=100".into(),
-        "learner.episode_budget=100000000".into(),
-        "learner.broadcast_every_updates=5".into(),
-        "learner.checkpoint_every_updates=100000".into(),
-    ];
+    let mut sets = tiny_sets(replay_port, learner_port);
+    sets.extend(["learner.episode_budget=100000000".into(), "learner.checkpoint_every_updates=100000".into()]);
     let (prometheus_arg, metrics_arg) = (prometheus_port.to_string(), metrics_port.to_string());
     let extra = ["--prometheus", "--prometheus-port", &prometheus_arg, "--metrics-port", &metrics_arg];
     let mut run = local_sh(&dir, 2, &sets, &[&extra[..], &["--scrape-interval", "1s"]].concat());

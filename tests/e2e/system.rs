@@ -5,27 +5,6 @@
 use super::harness::*;
 use std::io::Read;
 
-/// The tiny run: short episodes, a small budget, small replay, frequent broadcasts.
-fn tiny_sets(replay_port: u16, learner_port: u16) -> Vec<String> {
-    [
-        format!("run.replay_address=\"127.0.0.1:{replay_port}\""),
-        format!("run.learner_address=\"127.0.0.1:{learner_port}\""),
-        "episode.max_steps=30".into(),
-        "actor.envs=2".into(),
-        "actor.random_steps=50".into(),
-        // Slow actors down so that weights arrive well before the episode budget is spent.
-        "actor.tick_sleep_ms=5".into(),
-        "replay.capacity=20000".into(),
-        "replay.sample_min_size=100".into(),
-        "learner.episode_budget=200".into(),
-        "learner.broadcast_every_updates=5".into(),
-        "learner.checkpoint_every_updates=100".into(),
-        "learner.progress_period_s=1.0".into(),
-    ]
-    .into_iter()
-    .collect()
-}
-
 #[test]
 fn a_tiny_run_trains_end_to_end_and_leaves_nothing_behind() {
     let _machine = exclusive(); // checks /dev/shm
