@@ -54,7 +54,7 @@ fn end_code(end: Option<EndReason>) -> u32 {
     match end {
         Some(EndReason::Explored) => records::END_EXPLORED,
         Some(EndReason::Bumped) => records::END_BUMPED,
-        _ => records::END_STEP_LIMIT,
+        Some(EndReason::StepLimit) | None => records::END_STEP_LIMIT,
     }
 }
 

@@ -10,7 +10,7 @@ pub mod report;
 
 use serde::Serialize;
 use sim::config::SimConfig;
-use sim::env::{EndReason, Env, MapSource, Start};
+use sim::env::{Env, MapSource, Start};
 use sim::explore::Explorer;
 use sim::robot::{pose, Pose};
 use std::fmt::Write as _;
@@ -63,6 +63,9 @@ pub struct EpisodeResult {
     pub distance_m: f64,
     /// Steps whose motion an obstacle stopped.
     pub collisions: u32,
+    /// Whether the robot touched an obstacle (a blocked step or a bump:
+    /// `sim::env::EpisodeStats::collided`, the rule the learner's validation uses too).
+    pub collided: bool,
     /// How the episode ended.
     pub end: String,
     /// First step at which coverage reached 90 % (None: never).
@@ -72,13 +75,6 @@ pub struct EpisodeResult {
     /// The path picture (PNG), when asked for.
     #[serde(skip)]
     pub figure_png: Option<Vec<u8>>,
-}
-
-impl EpisodeResult {
-    /// Whether the robot touched an obstacle (a blocked step or a bump).
-    pub fn collided(&self) -> bool {
-        self.collisions > 0 || self.end == EndReason::Bumped.as_str()
-    }
 }
 
 /// Runs one episode of `controller` to its end. Errors only when the spec is unusable (a start
@@ -147,6 +143,7 @@ pub fn run_episode(
         steps: stats.steps,
         distance_m: stats.distance_m,
         collisions: stats.blocked_steps,
+        collided: stats.collided(),
         end: stats.end.map(|e| e.as_str()).unwrap_or("none").to_string(),
         steps_to_90: to_90,
         steps_to_99: to_99,
@@ -219,7 +216,7 @@ pub fn summarize(results: &[EpisodeResult]) -> Vec<GroupSummary> {
                 return_mean: mean(&|r| r.return_sum),
                 steps_mean: mean(&|r| r.steps as f64),
                 distance_mean_m: mean(&|r| r.distance_m),
-                collision_rate: mean(&|r| r.collided() as u8 as f64),
+                collision_rate: mean(&|r| r.collided as u8 as f64),
                 coverage_pct_per_m: 100.0 * mean(&|r| r.coverage) / mean(&|r| r.distance_m).max(1e-9),
                 reached_99: mean(&|r| (r.steps_to_99.is_some()) as u8 as f64),
                 steps_to_90_mean: mean_some(&|r| r.steps_to_90),

@@ -64,7 +64,7 @@ fn spinning_in_a_room_within_laser_range_sees_all_of_it() {
     assert!(result.coverage >= 0.99, "{}", result.coverage);
     assert_eq!(result.distance_m, 0.0);
     assert_eq!(result.collisions, 0);
-    assert!(!result.collided());
+    assert!(!result.collided);
     let t99 = result.steps_to_99.expect("reached 99 %");
     assert!((3..=6).contains(&t99), "steps to 99 %: {t99}");
     assert_eq!(t99, result.steps, "the explored rule ends the episode at 99 %");
@@ -79,7 +79,7 @@ fn standing_still_is_a_bump_and_counts_as_a_collision() {
     let result = run_episode(&config, &spec(room(8.0, 6.0), &config, 4.0, 3.0, false), &mut Still).unwrap();
     assert_eq!(result.end, "bumped");
     assert_eq!(result.steps, config.episode.bump_identical_poses - 1);
-    assert!(result.collided());
+    assert!(result.collided);
     assert!(result.coverage < 0.9);
     assert_eq!(result.steps_to_99, None);
     assert!(result.figure_png.is_none());

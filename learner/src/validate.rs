@@ -19,6 +19,39 @@ use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
+/// The columns of `<run-dir>/validation.csv`.
+pub const HEADER: &str = "updates,elapsed_s,coverage_mean,coverage_worst,collision_rate,metres_mean,score,best";
+
+/// Reads what an earlier run of the same run directory logged: the best score so far (so a
+/// resumed run replaces `best/` only with a better policy). A log with other columns (an older
+/// version's) is renamed to `validation-<n>.csv`, kept, and its `score` column still read; a
+/// row that does not parse (the last one, cut by a crash) is skipped.
+fn resume_log(path: &Path) -> Result<Option<f64>> {
+    let text = match std::fs::read_to_string(path) {
+        Ok(text) => text,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(None),
+        Err(e) => return Err(e).with_context(|| format!("reading {}", path.display())),
+    };
+    let mut lines = text.lines();
+    let header = lines.next().unwrap_or("");
+    let score_column = header.split(',').position(|c| c == "score");
+    let best = score_column.and_then(|k| {
+        lines.filter_map(|line| line.split(',').nth(k)?.parse::<f64>().ok()).filter(|s| s.is_finite()).reduce(f64::max)
+    });
+    if header != HEADER {
+        // Bounded: at most 1,000 names tried.
+        let dir = path.parent().unwrap_or(Path::new("."));
+        let keep = (1..=1000)
+            .map(|n| dir.join(format!("validation-{n}.csv")))
+            .find(|p| !p.exists())
+            .with_context(|| format!("{}: no free validation-<n>.csv name to keep it under", path.display()))?;
+        std::fs::rename(path, &keep)
+            .with_context(|| format!("{} has other columns; renaming it to {}", path.display(), keep.display()))?;
+        tracing::warn!(old = %keep.display(), "validation.csv had other columns: kept under a new name, a new log started");
+    }
+    Ok(best)
+}
+
 /// Validation episode seeds have this bit set (and [`sim::HELD_OUT_SEED_BIT`] clear).
 pub const VALIDATION_SEED_BIT: u64 = 1 << 62;
 
@@ -90,6 +123,7 @@ impl Validator {
         let seeds =
             (0..episodes as u64).map(|i| VALIDATION_SEED_BIT | (i.wrapping_mul(0x9E37_79B9_7F4A_7C15) >> 2)).collect();
         let path = run_dir.join("validation.csv");
+        let best = resume_log(&path)?;
         let new = !path.exists();
         let mut log = std::fs::OpenOptions::new()
             .create(true)
@@ -97,7 +131,7 @@ impl Validator {
             .open(&path)
             .with_context(|| format!("opening {}", path.display()))?;
         if new {
-            writeln!(log, "updates,elapsed_s,coverage_mean,coverage_worst,collision_rate,metres_mean,score,best")?;
+            writeln!(log, "{HEADER}")?;
         }
         Ok(Some(Self {
             sim,
@@ -106,7 +140,7 @@ impl Validator {
             every: Duration::from_secs_f64(learner.validate_every_s),
             metre_cost: learner.validate_metre_cost,
             last: Instant::now(),
-            best: None,
+            best,
             dir: run_dir.join("best"),
             log,
         }))
@@ -126,8 +160,7 @@ impl Validator {
                 let mut env = Env::new(&self.sim, self.source.clone())?;
                 let mut controller = PolicyController::new(policy.clone());
                 let stats = sim::explore::run_episode(&mut env, seed, &Start::Random, &mut controller)?;
-                let collided = stats.blocked_steps > 0 || stats.end == Some(sim::env::EndReason::Bumped);
-                Ok((stats.coverage, collided, stats.distance_m))
+                Ok((stats.coverage, stats.collided(), stats.distance_m))
             })
             .collect();
         let results: Vec<(f64, bool, f64)> = results.into_iter().collect::<Result<_>>()?;
@@ -161,7 +194,7 @@ impl Validator {
         }
         writeln!(
             self.log,
-            "{},{:.1},{:.5},{:.5},{:.4},{:.2},{:.5},{}",
+            "{},{:.1},{:.5},{:.5},{:.4},{:.2},{:.5},{}", // HEADER's columns
             policy.version(),
             elapsed_s,
             v.coverage_mean,
@@ -173,5 +206,32 @@ impl Validator {
         )?;
         self.log.flush()?;
         Ok((v, best))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_resumed_log_keeps_the_best_score_and_an_old_format_is_kept_aside() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("validation.csv");
+        assert_eq!(resume_log(&path).unwrap(), None, "no earlier log");
+
+        // The current format, its last row cut by a crash: the best score, the file untouched.
+        let text = format!("{HEADER}\n10,30.0,0.9,0.8,0.0,60.0,0.88,1\n20,60.0,0.95,0.9,0.0,61.0,0.94,1\n30,90.0,0.7,0.");
+        std::fs::write(&path, &text).unwrap();
+        assert_eq!(resume_log(&path).unwrap(), Some(0.94));
+        assert_eq!(std::fs::read_to_string(&path).unwrap(), text);
+
+        // An older 7-column log: kept as validation-1.csv (then -2), its score column still read.
+        let old = "updates,elapsed_s,coverage_mean,coverage_worst,collision_rate,score,best\n10,30.0,0.9,0.8,0.0,0.9,1\n";
+        for n in 1..=2 {
+            std::fs::write(&path, old).unwrap();
+            assert_eq!(resume_log(&path).unwrap(), Some(0.9));
+            assert!(!path.exists());
+            assert_eq!(std::fs::read_to_string(dir.path().join(format!("validation-{n}.csv"))).unwrap(), old);
+        }
     }
 }

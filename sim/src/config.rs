@@ -210,6 +210,10 @@ pub struct RewardConfig {
     /// Reward per full-speed period of progress along the path to the frontier the features
     /// pointed at in the previous step (needs `observation.frontier`; paper: 0).
     pub frontier_progress: f64,
+    /// Penalty per period of driving at full v while turning at full w, scaled by
+    /// (v / v_max) x (|w| / w_max): a turn made on the spot costs no metres, the same turn made
+    /// driving costs the arc (paper: 0).
+    pub arc_penalty: f64,
 }
 
 /// Where an episode starts.
@@ -299,6 +303,7 @@ impl Default for RewardConfig {
             clearance_m: 0.0,
             clearance_penalty: 0.0,
             frontier_progress: 0.0,
+            arc_penalty: 0.0,
         }
     }
 }
@@ -491,6 +496,7 @@ impl SimConfig {
         c.range("reward.clearance_m", rw.clearance_m, 0.0, 100.0);
         c.range("reward.clearance_penalty", rw.clearance_penalty, 0.0, 1.0e6);
         c.range("reward.frontier_progress", rw.frontier_progress, 0.0, 1.0e6);
+        c.range("reward.arc_penalty", rw.arc_penalty, 0.0, 1.0e6);
         if rw.frontier_progress > 0.0 && !self.observation.frontier {
             c.fail("reward.frontier_progress", "needs observation.frontier = true".into());
         }

@@ -134,6 +134,14 @@ pub struct EpisodeStats {
     pub end: Option<EndReason>,
 }
 
+impl EpisodeStats {
+    /// Whether the episode counts as a collision: a sub-step refused by an obstacle, or a bump.
+    /// Evaluation and the learner's validation both use this rule.
+    pub fn collided(&self) -> bool {
+        self.blocked_steps > 0 || self.end == Some(EndReason::Bumped)
+    }
+}
+
 /// Errors of `reset`.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum ResetError {
@@ -449,6 +457,7 @@ impl Env {
         };
         let episode_rules = &self.config.episode;
         let bumped = self.same_pose_run >= episode_rules.bump_identical_poses;
+        let explored_now = !bumped && coverage >= episode_rules.explored_coverage;
         let r = &self.config.reward;
         // Paper Eq. 9: r_t = k v_t + q w_t^2 + d s_t + f E_t; a bump ends the episode with the penalty.
         let mut reward = if bumped {
@@ -463,16 +472,21 @@ impl Env {
             let progress = self.frontier.as_ref().map_or(0.0, |f| f.progress_m);
             reward += r.frontier_progress * progress / full.max(1e-9);
         }
+        if r.arc_penalty > 0.0 {
+            let robot = &self.config.robot;
+            let (v_max, w_max) = (robot.v_max_mps.abs().max(1e-9), robot.w_max_radps.abs().max(1e-9));
+            reward -= r.arc_penalty * (v / v_max).abs() * (w / w_max).abs();
+        }
         if r.clearance_m > 0.0 && shortest_range_m < r.clearance_m {
             reward -= r.clearance_penalty * (r.clearance_m - shortest_range_m) / r.clearance_m;
         }
-        if !bumped && coverage >= episode_rules.explored_coverage {
+        if explored_now {
             reward += r.explored_bonus;
         }
         let steps = self.episode.steps + 1;
         let end = if bumped {
             Some(EndReason::Bumped)
-        } else if coverage >= episode_rules.explored_coverage {
+        } else if explored_now {
             Some(EndReason::Explored)
         } else if steps >= episode_rules.max_steps {
             Some(EndReason::StepLimit)

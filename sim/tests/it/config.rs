@@ -40,6 +40,7 @@ fn the_shipped_configs_parse() {
         clearance_m: 0.35,
         clearance_penalty: 0.3,
         frontier_progress: 0.3,
+        arc_penalty: 0.2,
         ..expected.reward
     };
     expected.observation.frontier = true;

@@ -207,3 +207,24 @@ fn frontier_progress_rewards_heading_for_the_frontier() {
     }
     assert!(toward > 0.0 && away < toward, "toward {toward}, away {away}");
 }
+
+#[test]
+fn arc_penalty_charges_turning_while_driving_in_proportion() {
+    let mut config = SimConfig::default();
+    config.reward = sim::config::RewardConfig { f_explored: 0.0, ..config.reward };
+    let mut charged = config.clone();
+    charged.reward.arc_penalty = 0.5;
+    let (v_max, w_max) = (config.robot.v_max_mps as f32, config.robot.w_max_radps as f32);
+    // The same actions from the same start in the middle of an empty room, with and without
+    // the penalty: the rewards differ by 0.5 x (v / v_max) x (|w| / w_max).
+    for (v, w, expected) in [(v_max, w_max, 0.5), (v_max, -0.5 * w_max, 0.25), (0.0, w_max, 0.0), (v_max, 0.0, 0.0)] {
+        let mut plain = Env::with_map(&config, open_room(8.0, 8.0));
+        let mut with = Env::with_map(&charged, open_room(8.0, 8.0));
+        let start = Start::Pose(sim::robot::pose(4.0, 4.0, 0.0));
+        plain.reset(1, &start).unwrap();
+        with.reset(1, &start).unwrap();
+        let a = plain.step([v, w]).unwrap().reward;
+        let b = with.step([v, w]).unwrap().reward;
+        assert!((a - b - expected).abs() < 1e-6, "v {v} w {w}: {a} vs {b}");
+    }
+}
