@@ -34,7 +34,16 @@ pub struct EpisodeSpec {
     pub figure: bool,
     /// Record the episode to this MCAP file.
     pub record: Option<std::path::PathBuf>,
+    /// Keep one [`STEPS_CSV_HEADER`] row per step (`EpisodeResult::steps_csv`).
+    pub trace: bool,
 }
+
+/// Columns of the per-step trace (`eval run --trace`): the episode, the step, the pose after
+/// it, the commanded action, the reward, coverage, the metres driven and the shortest beam this
+/// step, whether an obstacle stopped the motion, and the frontier features the policy saw after
+/// the step (empty when `observation.frontier` is off).
+pub const STEPS_CSV_HEADER: &str = "map,start,seed,step,x_m,y_m,theta_rad,v_mps,w_radps,reward,coverage,\
+distance_m,shortest_range_m,blocked,frontier_sin,frontier_cos,frontier_distance\n";
 
 /// What one episode did.
 #[derive(Debug, Clone, Serialize)]
@@ -75,6 +84,9 @@ pub struct EpisodeResult {
     /// The path picture (PNG), when asked for.
     #[serde(skip)]
     pub figure_png: Option<Vec<u8>>,
+    /// One [`STEPS_CSV_HEADER`] row per step, when asked for (`EpisodeSpec::trace`).
+    #[serde(skip)]
+    pub steps_csv: Option<String>,
 }
 
 /// Runs one episode of `controller` to its end. Errors only when the spec is unusable (a start
@@ -88,6 +100,7 @@ pub fn run_episode(
     let (mut to_90, mut to_99) = (None, None);
     let mut recorder = None;
     let mut record_error = None;
+    let mut steps_csv = spec.trace.then(String::new);
     let stats = sim::explore::run_episode_with(&mut env, spec.seed, &spec.start, controller, |env, step| match step {
         None => {
             if let Some(path) = &spec.record {
@@ -112,6 +125,9 @@ pub fn run_episode(
             }
             if to_99.is_none() && outcome.info.coverage >= 0.99 {
                 to_99 = Some(outcome.info.step_index);
+            }
+            if let Some(rows) = steps_csv.as_mut() {
+                trace_row(rows, spec, env, action, outcome);
             }
             if let Some(r) = recorder.as_mut() {
                 if let Err(e) = r.record_step(env, action, outcome) {
@@ -148,7 +164,39 @@ pub fn run_episode(
         steps_to_90: to_90,
         steps_to_99: to_99,
         figure_png,
+        steps_csv,
     })
+}
+
+/// Appends one [`STEPS_CSV_HEADER`] row.
+fn trace_row(rows: &mut String, spec: &EpisodeSpec, env: &Env, action: [f32; 2], outcome: &sim::env::StepOutcome) {
+    let p = env.pose();
+    let i = &outcome.info;
+    let _ = write!(
+        rows,
+        "{},{},{},{},{:.4},{:.4},{:.4},{:.4},{:.4},{:.5},{:.6},{:.4},{:.4},{}",
+        spec.map,
+        spec.start_label,
+        spec.seed,
+        i.step_index,
+        p.translation.x,
+        p.translation.y,
+        p.rotation.angle(),
+        action[0],
+        action[1],
+        outcome.reward,
+        i.coverage,
+        i.distance_m,
+        i.shortest_range_m,
+        i.blocked as u8
+    );
+    if env.config().observation.frontier {
+        let o = env.observation();
+        let f = &o[o.len() - sim::config::FRONTIER_FEATURES..];
+        let _ = writeln!(rows, ",{:.4},{:.4},{:.4}", f[0], f[1], f[2]);
+    } else {
+        rows.push_str(",,,\n");
+    }
 }
 
 /// The paper's start pose on a built-in map: (6, 4) on `simple`, (13, 5) on `obstacles`,

@@ -94,6 +94,10 @@ struct RunArgs {
     /// Episodes recorded per map group as MCAP (Foxglove) into <out>/recordings/ (needs --out).
     #[arg(long, default_value_t = 0)]
     record: usize,
+    /// Write one row per step of every episode (pose, action, reward, coverage, shortest beam,
+    /// frontier features) to <out>/steps.csv (needs --out).
+    #[arg(long)]
+    trace: bool,
     /// Worker threads (default: all cores).
     #[arg(long)]
     threads: Option<usize>,
@@ -161,6 +165,7 @@ fn specs(args: &RunArgs, config: &SimConfig, base_dir: &Path) -> Result<Vec<Epis
                     seed,
                     figure: i < args.figures,
                     record: record_path(args, "heldout", i, seed),
+                    trace: args.trace,
                 });
             }
             continue;
@@ -181,6 +186,7 @@ fn specs(args: &RunArgs, config: &SimConfig, base_dir: &Path) -> Result<Vec<Epis
                 seed: mix(args.seed, 0) >> 1,
                 figure: kept < args.figures,
                 record: record_path(args, &group, kept, mix(args.seed, 0) >> 1),
+                trace: args.trace,
             });
             kept += 1;
         }
@@ -194,6 +200,7 @@ fn specs(args: &RunArgs, config: &SimConfig, base_dir: &Path) -> Result<Vec<Epis
                 seed: mix(args.seed, (g as u64 + 1) * 100_000 + k as u64) >> 1,
                 figure: kept < args.figures,
                 record: record_path(args, &group, kept, mix(args.seed, (g as u64 + 1) * 100_000 + k as u64) >> 1),
+                trace: args.trace,
             });
             kept += 1;
         }
@@ -234,6 +241,9 @@ fn run(args: RunArgs) -> Result<()> {
             SimConfig::from_toml_str(&file.to_toml(), &path.display().to_string(), proto::sections::ALL_SECTIONS)?;
         (sim, path.parent().unwrap_or(Path::new(".")).to_path_buf(), None)
     };
+    if args.trace && args.out.is_none() {
+        bail!("--trace needs --out (the rows go to <out>/steps.csv)");
+    }
     if args.record > 0 && args.out.is_none() {
         bail!("--record needs --out (recordings go to <out>/recordings/)");
     }
@@ -289,6 +299,11 @@ fn run(args: RunArgs) -> Result<()> {
             if let Some(png) = &r.figure_png {
                 write(&out.join("figures").join(format!("{}-{}-{}.png", r.map, r.start, r.seed)), png)?;
             }
+        }
+        if args.trace {
+            let mut rows = eval::STEPS_CSV_HEADER.to_string();
+            rows.extend(results.iter().filter_map(|r| r.steps_csv.as_deref()));
+            write(&out.join("steps.csv"), rows.as_bytes())?;
         }
         eprintln!("eval: wrote {}", out.display());
     }

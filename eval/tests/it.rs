@@ -50,6 +50,7 @@ fn spec(truth: GroundTruth, config: &SimConfig, x: f64, y: f64, figure: bool) ->
         seed: 3,
         figure,
         record: None,
+        trace: false,
     }
 }
 
@@ -71,6 +72,20 @@ fn spinning_in_a_room_within_laser_range_sees_all_of_it() {
     assert!(result.steps_to_90.unwrap() <= t99);
     let png = result.figure_png.expect("figure asked for");
     assert_eq!(&png[1..4], b"PNG");
+    assert!(result.steps_csv.is_none(), "no trace asked for");
+
+    // Traced: a row per step, turning 0.4 rad per step on the spot; no frontier features here.
+    let mut traced = spec(room(2.0, 2.0), &config, 1.0, 1.0, false);
+    traced.trace = true;
+    let rows = run_episode(&config, &traced, &mut Spin).unwrap().steps_csv.expect("trace asked for");
+    let rows: Vec<Vec<&str>> = rows.lines().map(|l| l.split(',').collect()).collect();
+    assert_eq!(rows.len() as u32, result.steps);
+    for (k, r) in rows.iter().enumerate() {
+        let theta: f64 = r[6].parse().unwrap();
+        assert!((theta - 0.4 * (k + 1) as f64).abs() < 1e-3, "step {}: theta {theta}", k + 1);
+        assert_eq!((r[7], r[8], r[11]), ("0.0000", "0.4000", "0.0000"));
+        assert_eq!(&r[14..], ["", "", ""]);
+    }
 }
 
 #[test]
@@ -150,7 +165,7 @@ fn cli_writes_tables_files_and_figures() {
     let out = dir.path().join("random");
     let run = eval_bin()
         .args(["run", "--controller", "random", "--maps", "simple,heldout", "--heldout", "1", "--episodes", "1"])
-        .args(["--set", "episode.max_steps=40", "--record", "1", "--quiet", "--out"])
+        .args(["--set", "episode.max_steps=40", "--record", "1", "--trace", "--quiet", "--out"])
         .arg(&out)
         .output()
         .unwrap();
@@ -168,6 +183,28 @@ fn cli_writes_tables_files_and_figures() {
     assert_eq!(figures.len(), 2, "one per map group");
     for f in figures {
         assert!(f.unwrap().metadata().unwrap().len() > 1000);
+    }
+
+    // --trace: one row per step of every episode, each episode's last row its final coverage.
+    let steps = std::fs::read_to_string(out.join("steps.csv")).unwrap();
+    let columns = eval::STEPS_CSV_HEADER.trim_end().split(',').count();
+    assert_eq!(columns, 17);
+    assert!(steps.starts_with(eval::STEPS_CSV_HEADER));
+    for episode in csv.lines().skip(1) {
+        let e: Vec<&str> = episode.split(',').collect();
+        let (map, seed, coverage, n): (&str, &str, &str, usize) = (e[1], e[3], e[7], e[9].parse().unwrap());
+        let rows: Vec<Vec<&str>> = steps
+            .lines()
+            .map(|l| l.split(',').collect::<Vec<_>>())
+            .filter(|r| r[0] == map && r[2] == seed)
+            .collect();
+        assert_eq!(rows.len(), n, "{map} {seed}");
+        for (k, r) in rows.iter().enumerate() {
+            assert_eq!(r.len(), columns);
+            assert_eq!(r[3], (k + 1).to_string(), "steps in order");
+            assert!(!r[16].is_empty(), "the default config's frontier features");
+        }
+        assert_eq!(rows[n - 1][10], coverage, "{map} {seed}");
     }
 
     // --record 1: the first episode of each group, readable back with its steps.
@@ -222,6 +259,9 @@ fn cli_rejects_bad_input_with_a_clear_message() {
     assert!(!out.status.success());
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(err.contains("line 3"), "{err}");
+    let no_out = eval_bin().args(["run", "--controller", "random", "--trace", "--quiet"]).output().unwrap();
+    assert!(!no_out.status.success());
+    assert!(String::from_utf8_lossy(&no_out.stderr).contains("--trace needs --out"));
     let missing = eval_bin().args(["run", "--run", "/nonexistent/run", "--quiet"]).output().unwrap();
     assert!(!missing.status.success());
     assert!(String::from_utf8_lossy(&missing.stderr).contains("/nonexistent/run"));
