@@ -25,13 +25,13 @@
 //! Run: `cargo bench -p actor --bench actor_metrics` (`-- --reps N --ticks N --record-every N`).
 
 use actor::config::ActorConfig;
-use actor::episode_seed;
 use actor::metrics::ActorMetrics;
 use actor::recordings::{Recordings, RECORDED_ENV};
+use actor::{end_code, episode_seed};
 use ddpg::{ExplorationNoise, Policy};
 use metrics_exporter_prometheus::{Matcher, PrometheusBuilder};
 use proto::records::{self, Transition};
-use sim::env::{BatchEnv, EndReason, Env, Start, StepOutcome};
+use sim::env::{BatchEnv, Env, Start, StepOutcome};
 use std::path::Path;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
@@ -48,14 +48,6 @@ fn thread_cpu_s() -> f64 {
 fn median(mut values: Vec<f64>) -> f64 {
     values.sort_by(|a, b| a.partial_cmp(b).unwrap());
     values[values.len() / 2]
-}
-
-fn end_code(end: Option<EndReason>) -> u32 {
-    match end {
-        Some(EndReason::Explored) => records::END_EXPLORED,
-        Some(EndReason::Bumped) => records::END_BUMPED,
-        Some(EndReason::StepLimit) | None => records::END_STEP_LIMIT,
-    }
 }
 
 /// Episode recordings of a variant and the id of env 0's next episode (run on across

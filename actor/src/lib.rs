@@ -127,7 +127,8 @@ pub fn episode_seed(run_seed: u64, actor: u32, env: u32, episode: u64) -> u64 {
     (z ^ (z >> 31)) & !sim::HELD_OUT_SEED_BIT
 }
 
-fn end_code(end: Option<EndReason>) -> u32 {
+/// The `records::END_*` code of an episode end (`None`: still going, sent as the step limit).
+pub fn end_code(end: Option<EndReason>) -> u32 {
     match end {
         Some(EndReason::Explored) => records::END_EXPLORED,
         Some(EndReason::Bumped) => records::END_BUMPED,

@@ -193,11 +193,8 @@ fn cli_writes_tables_files_and_figures() {
     for episode in csv.lines().skip(1) {
         let e: Vec<&str> = episode.split(',').collect();
         let (map, seed, coverage, n): (&str, &str, &str, usize) = (e[1], e[3], e[7], e[9].parse().unwrap());
-        let rows: Vec<Vec<&str>> = steps
-            .lines()
-            .map(|l| l.split(',').collect::<Vec<_>>())
-            .filter(|r| r[0] == map && r[2] == seed)
-            .collect();
+        let rows: Vec<Vec<&str>> =
+            steps.lines().map(|l| l.split(',').collect::<Vec<_>>()).filter(|r| r[0] == map && r[2] == seed).collect();
         assert_eq!(rows.len(), n, "{map} {seed}");
         for (k, r) in rows.iter().enumerate() {
             assert_eq!(r.len(), columns);

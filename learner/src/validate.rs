@@ -220,13 +220,15 @@ mod tests {
         assert_eq!(resume_log(&path).unwrap(), None, "no earlier log");
 
         // The current format, its last row cut by a crash: the best score, the file untouched.
-        let text = format!("{HEADER}\n10,30.0,0.9,0.8,0.0,60.0,0.88,1\n20,60.0,0.95,0.9,0.0,61.0,0.94,1\n30,90.0,0.7,0.");
+        let text =
+            format!("{HEADER}\n10,30.0,0.9,0.8,0.0,60.0,0.88,1\n20,60.0,0.95,0.9,0.0,61.0,0.94,1\n30,90.0,0.7,0.");
         std::fs::write(&path, &text).unwrap();
         assert_eq!(resume_log(&path).unwrap(), Some(0.94));
         assert_eq!(std::fs::read_to_string(&path).unwrap(), text);
 
         // An older 7-column log: kept as validation-1.csv (then -2), its score column still read.
-        let old = "updates,elapsed_s,coverage_mean,coverage_worst,collision_rate,score,best\n10,30.0,0.9,0.8,0.0,0.9,1\n";
+        let old =
+            "updates,elapsed_s,coverage_mean,coverage_worst,collision_rate,score,best\n10,30.0,0.9,0.8,0.0,0.9,1\n";
         for n in 1..=2 {
             std::fs::write(&path, old).unwrap();
             assert_eq!(resume_log(&path).unwrap(), Some(0.9));
