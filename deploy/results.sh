@@ -2,7 +2,7 @@
 # Reproduces the README's results table: trains the paper preset (configs/paper.toml) and the
 # default (configs/default.toml) with deploy/local.sh, timing each run from launch to exit,
 # evaluates both and the classical explorers (frontier nearest/largest, GWO, random walk) on the
-# simple room, the obstacles room (the paper's start plus 10 random starts each) and 20
+# simple room, the obstacles room (the paper's start plus 30 random starts each) and 50
 # held-out procedural rooms, evaluation seed 1, and prints the markdown table.
 #
 #   deploy/results.sh [output folder, default results/]    (about 20 minutes on 2 cores)
@@ -14,7 +14,7 @@ out=$(cd "$out" && pwd)
 cd "$root"
 cargo build --release -p replay -p learner -p actor -p eval
 eval_bin="$root/target/release/eval"
-common=(--maps simple,obstacles,heldout --heldout 20 --episodes 10 --seed 1 --quiet)
+common=(--maps simple,obstacles,heldout --heldout 50 --episodes 30 --seed 1 --quiet)
 
 train() { # name config
   local name=$1 config=$2 start end

@@ -190,9 +190,7 @@ fn trace_row(rows: &mut String, spec: &EpisodeSpec, env: &Env, action: [f32; 2],
         i.shortest_range_m,
         i.blocked as u8
     );
-    if env.config().observation.frontier {
-        let o = env.observation();
-        let f = &o[o.len() - sim::config::FRONTIER_FEATURES..];
+    if let Some(f) = env.frontier_observation() {
         let _ = writeln!(rows, ",{:.4},{:.4},{:.4}", f[0], f[1], f[2]);
     } else {
         rows.push_str(",,,\n");

@@ -15,6 +15,8 @@ pub const SIM_SECTIONS: &[&str] = &["world", "robot", "laser", "occupancy", "rew
 
 /// Observation entries added by `observation.frontier`.
 pub const FRONTIER_FEATURES: usize = 3;
+/// Observation entries added by `observation.previous_action`.
+pub const PREVIOUS_ACTION_FEATURES: usize = 2;
 
 /// A configuration error: which file, which field, and what is wrong (with the allowed range).
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
@@ -67,6 +69,16 @@ pub struct ObservationConfig {
     /// A frontier the robot stays within `planning_cell_m` of for this many steps without it
     /// clearing is dropped for the rest of the episode (steps).
     pub frontier_patience_steps: u32,
+    /// A frontier whose path length has not shrunk by 5 cm for this many steps is dropped for the
+    /// rest of the episode, as the frontier explorer drops a goal it makes no progress to
+    /// (steps; 0 = never). Turning on the spot to face a frontier takes at most 8 steps at the
+    /// default w_max.
+    pub frontier_stall_steps: u32,
+    /// Append the previous step's command after the other features: v / v_max and w / w_max,
+    /// as commanded (clamped to the robot's limits, before the collision monitor), both 0 after
+    /// a reset. A deterministic policy sees only the current scan; with its last turn it can
+    /// keep turning one way instead of alternating around a heading.
+    pub previous_action: bool,
 }
 
 impl Default for ObservationConfig {
@@ -77,6 +89,8 @@ impl Default for ObservationConfig {
             lookahead_m: 1.0,
             distance_scale_m: 10.0,
             frontier_patience_steps: 3,
+            frontier_stall_steps: 0,
+            previous_action: false,
         }
     }
 }
@@ -400,9 +414,13 @@ impl SimConfig {
         Ok(config)
     }
 
-    /// Length of the observation vector: the beams, plus 3 with `observation.frontier`.
+    /// Length of the observation vector: the beams, plus 3 with `observation.frontier`, plus 2
+    /// with `observation.previous_action`.
     pub fn observation_dim(&self) -> usize {
-        self.laser.beams as usize + if self.observation.frontier { FRONTIER_FEATURES } else { 0 }
+        let o = &self.observation;
+        self.laser.beams as usize
+            + if o.frontier { FRONTIER_FEATURES } else { 0 }
+            + if o.previous_action { PREVIOUS_ACTION_FEATURES } else { 0 }
     }
 
     /// Reads and parses a TOML file (see [`SimConfig::from_toml_str`]).
@@ -505,6 +523,7 @@ impl SimConfig {
         c.range_open_low("observation.lookahead_m", ob.lookahead_m, 0.0, 100.0);
         c.range_open_low("observation.distance_scale_m", ob.distance_scale_m, 0.0, 10_000.0);
         c.range_u32("observation.frontier_patience_steps", ob.frontier_patience_steps, 1, 1_000_000);
+        c.range_u32("observation.frontier_stall_steps", ob.frontier_stall_steps, 0, 1_000_000);
         let e = &self.episode;
         c.range_u32("episode.max_steps", e.max_steps, 1, 1_000_000);
         c.range_open_low("episode.explored_coverage", e.explored_coverage, 0.0, 1.0);

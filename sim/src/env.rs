@@ -6,7 +6,7 @@
 //! `bump_identical_poses` identical poses, explored at `explored_coverage`, truncated at
 //! `max_steps`). No I/O, no allocation per step, deterministic given the reset seed.
 
-use crate::config::{RangeTerm, SimConfig, StartConfig, FRONTIER_FEATURES};
+use crate::config::{RangeTerm, SimConfig, StartConfig, FRONTIER_FEATURES, PREVIOUS_ACTION_FEATURES};
 use crate::grid::{GridError, GroundTruth};
 use crate::laser::{cast, BeamLayout};
 use crate::occupancy::OccupancyMap;
@@ -175,6 +175,9 @@ pub enum StepError {
 
 /// Random start draws before giving up.
 pub const START_DRAWS_MAX: u32 = 100_000;
+/// Path-length decrease that counts as progress towards the frontier goal
+/// (`observation.frontier_stall_steps`), metres: the frontier explorer's.
+pub const STALL_PROGRESS_M: f64 = 0.05;
 
 /// One simulated robot exploring one map.
 #[derive(Debug, Clone)]
@@ -206,6 +209,10 @@ struct FrontierFeatures {
     path: Vec<usize>,
     goal: Option<usize>,
     steps_at_goal: u32,
+    /// Shortest path length to `goal` so far, metres, and steps since it last shrank by
+    /// `STALL_PROGRESS_M`.
+    best_m: f64,
+    stalled: u32,
     /// Path-length progress towards the previous step's goal, metres (0 without one).
     progress_m: f64,
 }
@@ -229,6 +236,8 @@ impl Env {
                 path: Vec::new(),
                 goal: None,
                 steps_at_goal: 0,
+                best_m: f64::INFINITY,
+                stalled: 0,
                 progress_m: 0.0,
             })
         });
@@ -290,9 +299,12 @@ impl Env {
             f.planner.clear_blacklist();
             f.goal = None;
             f.steps_at_goal = 0;
+            f.best_m = f64::INFINITY;
+            f.stalled = 0;
             f.progress_m = 0.0;
         }
         self.scan();
+        self.set_previous_action(0.0, 0.0);
         self.episode.coverage = self.coverage();
         Ok(&self.observation)
     }
@@ -367,6 +379,17 @@ impl Env {
         explored
     }
 
+    /// Writes the previous-command features (see `ObservationConfig::previous_action`).
+    fn set_previous_action(&mut self, v_mps: f64, w_radps: f64) {
+        if !self.config.observation.previous_action {
+            return;
+        }
+        let robot = &self.config.robot;
+        let at = self.observation.len() - PREVIOUS_ACTION_FEATURES;
+        self.observation[at] = (v_mps / robot.v_max_mps.abs().max(1e-9)) as f32;
+        self.observation[at + 1] = (w_radps / robot.w_max_radps.abs().max(1e-9)) as f32;
+    }
+
     /// The safety layer: `v` halved (at most four times, then v_min) until the arc is clear.
     fn safe_speed(&self, v: f64, w: f64) -> f64 {
         let (margin, v_min) = (self.config.robot.safety_margin_m, self.config.robot.v_min_mps);
@@ -411,9 +434,19 @@ impl Env {
             } else {
                 f.goal = Some(goal);
                 f.steps_at_goal = 0;
+                f.best_m = f64::INFINITY;
+                f.stalled = 0;
             }
             let distance_m = f.planner.distance_m(goal).unwrap_or(f64::INFINITY);
-            if distance_m <= f.planner.cell_m() && f.steps_at_goal >= o.frontier_patience_steps {
+            if distance_m < f.best_m - STALL_PROGRESS_M {
+                f.best_m = distance_m;
+                f.stalled = 0;
+            } else {
+                f.stalled += 1;
+            }
+            let arrived = distance_m <= f.planner.cell_m() && f.steps_at_goal >= o.frontier_patience_steps;
+            let stalled = o.frontier_stall_steps > 0 && f.stalled >= o.frontier_stall_steps;
+            if arrived || stalled {
                 f.planner.blacklist(goal, 1);
                 f.goal = None;
                 continue;
@@ -441,7 +474,9 @@ impl Env {
         let robot = &self.config.robot;
         let v = (action[0] as f64).clamp(robot.v_min_mps, robot.v_max_mps);
         let w = (action[1] as f64).clamp(-robot.w_max_radps, robot.w_max_radps);
-        let v = if robot.safety_margin_m > 0.0 { self.safe_speed(v, w) } else { v };
+        let monitored = robot.safety_margin_m > 0.0;
+        self.set_previous_action(v, w);
+        let v = if monitored { self.safe_speed(v, w) } else { v };
         let robot = &self.config.robot;
         let before = self.pose;
         let motion = drive(&mut self.pose, v, w, robot.step_s, self.substeps, &self.world.truth, &self.world.collision);
@@ -516,9 +551,16 @@ impl Env {
     }
 
     /// The latest observation: each beam's range divided by max range (no return = 1), then the
-    /// frontier features when `observation.frontier` is on.
+    /// frontier features when `observation.frontier` is on, then the previous command when
+    /// `observation.previous_action` is on.
     pub fn observation(&self) -> &[f32] {
         &self.observation
+    }
+    /// The frontier features of the latest observation (sin and cos of the bearing, scaled path
+    /// length), or `None` with `observation.frontier` off.
+    pub fn frontier_observation(&self) -> Option<&[f32]> {
+        let beams = self.layout.beams();
+        self.frontier.as_ref().map(|_| &self.observation[beams..beams + FRONTIER_FEATURES])
     }
     /// Length of the observation vector.
     pub fn observation_len(&self) -> usize {

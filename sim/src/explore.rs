@@ -281,7 +281,7 @@ impl Explorer for FrontierExplorer {
                 self.best_distance_m = f64::INFINITY;
             }
             let distance_m = self.planner.distance_m(goal).unwrap_or(f64::INFINITY);
-            if distance_m < self.best_distance_m - 0.05 {
+            if distance_m < self.best_distance_m - crate::env::STALL_PROGRESS_M {
                 self.best_distance_m = distance_m;
                 self.stalled = 0;
             } else {
@@ -453,7 +453,7 @@ impl Explorer for GwoExplorer {
         let range_m = env.beams().max_range_m();
         if let Some(goal) = self.goal {
             let d = self.planner.distance_m(goal).unwrap_or(f64::INFINITY);
-            if d < self.best_distance_m - 0.05 {
+            if d < self.best_distance_m - crate::env::STALL_PROGRESS_M {
                 self.best_distance_m = d;
                 self.stalled = 0;
             } else {

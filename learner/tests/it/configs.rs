@@ -33,6 +33,7 @@ fn obs_dim_must_equal_the_observation_size() {
     check("", &["laser.beams=5"], &["agent.obs_dim", "laser.beams 5", "got 4"]);
     check("", &["agent.obs_dim=7"], &["agent.obs_dim", "laser.beams 4", "got 7"]);
     check("", &["observation.frontier=true"], &["agent.obs_dim", "observation size 7", "got 4"]);
+    check("", &["observation.previous_action=true"], &["agent.obs_dim", "observation size 6", "got 4"]);
 }
 
 #[test]
@@ -64,7 +65,7 @@ fn bounds_are_checked_with_the_field_and_range() {
 fn the_repository_configs_load() {
     let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../configs");
     let config = LearnerConfig::load(&dir.join("default.toml"), &[]).unwrap_or_else(|e| panic!("{e}"));
-    assert_eq!(config.agent.obs_dim, 53, "50 ranges + 3 frontier features");
+    assert_eq!(config.agent.obs_dim, 55, "50 ranges + 3 frontier features + the previous command");
     assert!(config.learner.validate_episodes > 0 && config.learner.wall_time_max_s > 0.0);
     let paper = LearnerConfig::load(&dir.join("paper.toml"), &[]).unwrap_or_else(|e| panic!("{e}"));
     assert_eq!(paper.agent.obs_dim, 50);

@@ -39,11 +39,13 @@ fn the_shipped_configs_parse() {
         explored_bonus: 20.0,
         clearance_m: 0.35,
         clearance_penalty: 0.3,
-        frontier_progress: 0.3,
+        frontier_progress: 0.5,
         arc_penalty: 0.2,
         ..expected.reward
     };
     expected.observation.frontier = true;
+    expected.observation.frontier_stall_steps = 8;
+    expected.observation.previous_action = true;
     assert_eq!(default, expected);
     let paper = SimConfig::from_file(&root.join("configs/paper.toml"), OTHERS).unwrap();
     assert_eq!(paper, SimConfig::paper());

@@ -228,3 +228,68 @@ fn arc_penalty_charges_turning_while_driving_in_proportion() {
         assert!((a - b - expected).abs() < 1e-6, "v {v} w {w}: {a} vs {b}");
     }
 }
+
+#[test]
+fn previous_action_features_carry_the_last_command() {
+    let mut config = SimConfig::default();
+    config.observation.frontier = true;
+    let mut with_config = config.clone();
+    with_config.observation.previous_action = true;
+    assert_eq!(with_config.observation_dim(), config.laser.beams as usize + 3 + 2);
+    // The same actions from the same start with and without the switch, in lockstep.
+    let mut plain = Env::with_map(&config, open_room(8.0, 8.0));
+    let mut with = Env::with_map(&with_config, open_room(8.0, 8.0));
+    let start = Start::Pose(sim::robot::pose(4.0, 4.0, 0.0));
+    plain.reset(1, &start).unwrap();
+    let o = with.reset(1, &start).unwrap();
+    assert_eq!(&o[o.len() - 2..], [0.0, 0.0]);
+    // Each step's command, clamped to the limits (v_max 0.4, w_max 0.4) and divided by them;
+    // everything before the two features is what the env without them observes.
+    for (action, expected) in [([0.2, -0.1], [0.5, -0.25]), ([9.0, 9.0], [1.0, 1.0]), ([-1.0, -9.0], [0.0, -1.0])] {
+        let a = plain.step(action).unwrap().reward;
+        let b = with.step(action).unwrap().reward;
+        assert_eq!(a, b, "{action:?}");
+        let o = with.observation();
+        assert_eq!(&o[o.len() - 2..], expected, "{action:?}");
+        assert_eq!(&o[..o.len() - 2], plain.observation(), "{action:?}");
+        // The frontier features stay where they were: after the ranges, before the command.
+        let beams = config.laser.beams as usize;
+        assert_eq!(with.frontier_observation(), Some(&plain.observation()[beams..beams + 3]), "{action:?}");
+    }
+    // A reset clears them.
+    let o = with.reset(2, &start).unwrap();
+    assert_eq!(&o[o.len() - 2..], [0.0, 0.0]);
+}
+
+#[test]
+fn a_frontier_the_robot_makes_no_progress_to_is_dropped_after_the_stall_steps() {
+    // The robot stands still facing +x: the frontier behind it (the laser's blind 120 degrees)
+    // never gets closer and never clears.
+    let mut config = SimConfig::default();
+    config.observation.frontier = true;
+    config.episode.bump_identical_poses = 100;
+    // Only the stall rule: the frontier next to the robot is not dropped for being reached.
+    config.observation.frontier_patience_steps = 1000;
+    let mut stalling = config.clone();
+    stalling.observation.frontier_stall_steps = 4;
+    let start = Start::Pose(sim::robot::pose(4.0, 4.0, 0.0));
+    let mut plain = Env::with_map(&config, open_room(8.0, 8.0));
+    let mut with = Env::with_map(&stalling, open_room(8.0, 8.0));
+    plain.reset(1, &start).unwrap();
+    with.reset(1, &start).unwrap();
+    let first = plain.frontier_observation().unwrap().to_vec();
+    assert!(first[1] < 0.0, "the nearest frontier is behind: {first:?}");
+    assert_eq!(with.frontier_observation().unwrap(), first);
+    let mut changed_at = None;
+    for step in 1..=30u32 {
+        plain.step([0.0, 0.0]).unwrap();
+        with.step([0.0, 0.0]).unwrap();
+        // Without the rule the goal stays for good.
+        assert_eq!(plain.frontier_observation().unwrap(), first, "step {step}");
+        if changed_at.is_none() && with.frontier_observation().unwrap() != first.as_slice() {
+            changed_at = Some(step);
+        }
+    }
+    // Dropped on the 4th step without progress (the reset sets the goal's best distance).
+    assert_eq!(changed_at, Some(4));
+}
