@@ -126,6 +126,15 @@ pub fn local_sh(run_dir: &Path, actors: u32, sets: &[String], extra: &[&str]) ->
     if !extra.iter().any(|a| *a == "--metrics-port" || *a == "--no-metrics") {
         command.args(["--metrics-port", &free_port_range(actors as u16 + 2).to_string()]);
     }
+    // A shell started with `nohup ... &` ignores SIGINT, and bash cannot trap a signal ignored on
+    // entry: the tests' Ctrl-C would not reach local.sh's trap. Give the child the default.
+    // SAFETY: between fork and exec, only the async-signal-safe signal(2).
+    unsafe {
+        std::os::unix::process::CommandExt::pre_exec(&mut command, || {
+            libc::signal(libc::SIGINT, libc::SIG_DFL);
+            Ok(())
+        });
+    }
     Guard { child: command.spawn().expect("bash runs") }
 }
 
