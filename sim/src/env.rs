@@ -474,9 +474,8 @@ impl Env {
         let robot = &self.config.robot;
         let v = (action[0] as f64).clamp(robot.v_min_mps, robot.v_max_mps);
         let w = (action[1] as f64).clamp(-robot.w_max_radps, robot.w_max_radps);
-        let monitored = robot.safety_margin_m > 0.0;
         self.set_previous_action(v, w);
-        let v = if monitored { self.safe_speed(v, w) } else { v };
+        let v = if self.config.robot.safety_margin_m > 0.0 { self.safe_speed(v, w) } else { v };
         let robot = &self.config.robot;
         let before = self.pose;
         let motion = drive(&mut self.pose, v, w, robot.step_s, self.substeps, &self.world.truth, &self.world.collision);
