@@ -146,6 +146,8 @@ pub struct Agent {
     pub(crate) noise: ExplorationNoise,
     pub(crate) update_count: u64,
     pub(crate) action_bounds: Vec<(f32, f32)>,
+    /// Both learning rates are the config's times this (a schedule's; not checkpointed).
+    pub(crate) learning_rate_scale: f64,
 }
 
 impl std::fmt::Debug for Agent {
@@ -187,6 +189,7 @@ impl Agent {
             noise: ExplorationNoise::new(noise_config, config.action_dim, 0),
             update_count: 0,
             action_bounds: config.action_bounds(),
+            learning_rate_scale: 1.0,
             plain_device,
         })
     }
@@ -199,6 +202,18 @@ impl Agent {
     /// The noise config.
     pub fn noise_config(&self) -> &NoiseConfig {
         &self.noise_config
+    }
+
+    /// Scales both learning rates from the next update on (a schedule; 1 = the config's).
+    /// Panics unless `scale` is in (0, 1].
+    pub fn set_learning_rate_scale(&mut self, scale: f64) {
+        assert!(scale > 0.0 && scale <= 1.0, "learning-rate scale {scale} not in (0, 1]");
+        self.learning_rate_scale = scale;
+    }
+
+    /// The current learning-rate scale.
+    pub fn learning_rate_scale(&self) -> f64 {
+        self.learning_rate_scale
     }
 
     /// Updates done so far.
@@ -344,7 +359,8 @@ impl Agent {
         let threshold = self.config.gradient_threshold;
         let ([loss, mean_q], gradient_norm) =
             clip_gradients_per_parameter(&self.critic, &mut gradients, threshold, [loss.inner(), mean_q]);
-        self.critic = self.critic_optimizer.step(self.config.critic_learning_rate, self.critic.clone(), gradients); // Adam + L2
+        let lr = self.config.critic_learning_rate * self.learning_rate_scale;
+        self.critic = self.critic_optimizer.step(lr, self.critic.clone(), gradients); // Adam + L2
         CriticStepReport { loss, mean_q, gradient_norm }
     }
 
@@ -366,7 +382,8 @@ impl Agent {
         let threshold = self.config.gradient_threshold;
         let ([loss], gradient_norm) =
             clip_gradients_per_parameter(&self.actor, &mut gradients, threshold, [loss.inner()]);
-        self.actor = self.actor_optimizer.step(self.config.actor_learning_rate, self.actor.clone(), gradients); // Adam + L2
+        let lr = self.config.actor_learning_rate * self.learning_rate_scale;
+        self.actor = self.actor_optimizer.step(lr, self.actor.clone(), gradients); // Adam + L2
         ActorStepReport { loss, gradient_norm }
     }
 

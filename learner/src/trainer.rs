@@ -267,6 +267,12 @@ impl Trainer {
             return Ok(());
         }
         self.metrics.observe_policy_lag(self.updates(), &batch.policy_version);
+        let learner = &self.config.learner;
+        if learner.learning_rate_final_scale < 1.0 {
+            let progress = (self.started.elapsed().as_secs_f64() / learner.wall_time_max_s).min(1.0);
+            let scale = 1.0 - (1.0 - learner.learning_rate_final_scale) * progress;
+            self.agent.set_learning_rate_scale(scale);
+        }
         let update_start = Instant::now();
         let report = self.agent.update(&self.minibatch);
         self.metrics.update_seconds.record(update_start.elapsed().as_secs_f64());

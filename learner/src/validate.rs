@@ -2,7 +2,9 @@
 //! validation episodes of the run's own world (for procedural rooms: seeds with
 //! [`VALIDATION_SEED_BIT`] set, which training's seeds never have, nor the evaluation's held-out
 //! ones). The best-scoring policy so far is kept as `<run-dir>/best/ckpt-<updates>.bin`, so a
-//! policy that gets worse late in training does not cost the run its result.
+//! policy that gets worse late in training does not cost the run its result. With
+//! `learner.validate_rounds_kept` > 0 every round's policy is also kept, the newest N, in
+//! `<run-dir>/rounds/` (to compare rounds, or another selection rule, offline with `eval`).
 //!
 //! Score = mean coverage - share of episodes with a collision - `learner.validate_metre_cost` x
 //! mean metres driven (0 by default: coverage alone).
@@ -106,6 +108,7 @@ pub struct Validator {
     seeds: Vec<u64>,
     every: Duration,
     metre_cost: f64,
+    rounds_kept: usize,
     last: Instant,
     best: Option<f64>,
     dir: PathBuf,
@@ -139,6 +142,7 @@ impl Validator {
             seeds,
             every: Duration::from_secs_f64(learner.validate_every_s),
             metre_cost: learner.validate_metre_cost,
+            rounds_kept: learner.validate_rounds_kept as usize,
             last: Instant::now(),
             best,
             dir: run_dir.join("best"),
@@ -188,9 +192,16 @@ impl Validator {
         self.last = Instant::now();
         let v = self.evaluate(policy)?;
         let best = self.best.is_none_or(|b| v.score > b);
-        if best {
-            self.best = Some(v.score);
-            write_checkpoint(&self.dir, &checkpoint()?, 1)?;
+        if best || self.rounds_kept > 0 {
+            let checkpoint = checkpoint()?;
+            if best {
+                self.best = Some(v.score);
+                write_checkpoint(&self.dir, &checkpoint, 1)?;
+            }
+            if self.rounds_kept > 0 {
+                let rounds = self.dir.with_file_name("rounds");
+                write_checkpoint(&rounds, &checkpoint, self.rounds_kept)?;
+            }
         }
         writeln!(
             self.log,

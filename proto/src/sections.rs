@@ -309,6 +309,10 @@ pub struct LearnerSection {
     pub updates_max: u64,
     /// Stop after this long since the learner started (0 = no limit), seconds.
     pub wall_time_max_s: f64,
+    /// Both learning rates fall linearly with the time since the learner started, from the
+    /// agent's at the start to this fraction of them at `wall_time_max_s` (1 = constant; below 1
+    /// needs a wall-time limit), unitless.
+    pub learning_rate_final_scale: f64,
     /// Validation episodes per round (0 = no validation; see learner/src/validate.rs), count.
     pub validate_episodes: u32,
     /// Time between validation rounds, seconds.
@@ -317,6 +321,10 @@ pub struct LearnerSection {
     /// 0 coverage alone picks the best policy; a small cost prefers, among policies that see as
     /// much, the one that drives less, 1/m.
     pub validate_metre_cost: f64,
+    /// Keep every validation round's checkpoint, the newest this many, in `<run-dir>/rounds/`
+    /// (0 = off: only the best, in `best/`), so rounds can be compared offline with `eval`,
+    /// count.
+    pub validate_rounds_kept: u32,
     /// Period of the one-line progress log, seconds.
     pub progress_period_s: f64,
     /// Longest wait for replay (connect or a batch) before the learner gives up, seconds.
@@ -337,9 +345,11 @@ impl Default for LearnerSection {
             stop_window_episodes: 50,
             updates_max: 10_000_000,
             wall_time_max_s: 0.0,
+            learning_rate_final_scale: 1.0,
             validate_episodes: 0,
             validate_every_s: 30.0,
             validate_metre_cost: 0.0,
+            validate_rounds_kept: 0,
             progress_period_s: 5.0,
             replay_timeout_s: 120.0,
             metrics_address: String::new(),
@@ -375,10 +385,23 @@ impl LearnerSection {
                 message: format!("must be in [0, 1], got {}", self.validate_metre_cost),
             });
         }
+        range_u64("learner.validate_rounds_kept", self.validate_rounds_kept as u64, 0, 10_000)?;
         if !(self.wall_time_max_s.is_finite() && (0.0..=1.0e7).contains(&self.wall_time_max_s)) {
             return Err(SectionError {
                 field: "learner.wall_time_max_s".into(),
                 message: format!("must be in [0, 1e7] (0 = no limit), got {}", self.wall_time_max_s),
+            });
+        }
+        if !(self.learning_rate_final_scale > 0.0 && self.learning_rate_final_scale <= 1.0) {
+            return Err(SectionError {
+                field: "learner.learning_rate_final_scale".into(),
+                message: format!("must be in (0, 1], got {}", self.learning_rate_final_scale),
+            });
+        }
+        if self.learning_rate_final_scale < 1.0 && self.wall_time_max_s == 0.0 {
+            return Err(SectionError {
+                field: "learner.learning_rate_final_scale".into(),
+                message: "below 1 needs learner.wall_time_max_s > 0 (the schedule ends there)".into(),
             });
         }
         range_f64("learner.progress_period_s", self.progress_period_s, 0.05, 3600.0)?;

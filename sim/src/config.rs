@@ -74,6 +74,12 @@ pub struct ObservationConfig {
     /// (steps; 0 = never). Turning on the spot to face a frontier takes at most 8 steps at the
     /// default w_max.
     pub frontier_stall_steps: u32,
+    /// With `frontier`: this many more features after the three, one per equal sector around
+    /// the robot (the first centred on its heading, then counter-clockwise): 1 - d /
+    /// `distance_scale_m` for the nearest frontier of the robot's map in the sector, d its path
+    /// length, 0 for none (0 sectors = off). The three features point at one frontier; these
+    /// say where the others are, the laser's blind sector included.
+    pub frontier_sectors: u32,
     /// Append the previous step's command after the other features: v / v_max and w / w_max,
     /// as commanded (clamped to the robot's limits, before the collision monitor), both 0 after
     /// a reset. A deterministic policy sees only the current scan; with its last turn it can
@@ -90,6 +96,7 @@ impl Default for ObservationConfig {
             distance_scale_m: 10.0,
             frontier_patience_steps: 3,
             frontier_stall_steps: 0,
+            frontier_sectors: 0,
             previous_action: false,
         }
     }
@@ -197,6 +204,18 @@ pub enum RangeTerm {
     Mean,
 }
 
+/// What the clearance penalty (`reward.clearance_m`) measures.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum ClearanceFrom {
+    /// The shortest laser beam: it changes as the robot turns (a wall in the blind sector is
+    /// not seen, so turning away from it lowers the penalty).
+    Scan,
+    /// The distance from the robot's centre to the nearest occupied cell of the ground truth:
+    /// the same whichever way the robot faces.
+    Map,
+}
+
 /// `[reward]`: r_t = k v_t + q w_t^2 + d s_t + f E_t (paper Eq. 9).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -221,6 +240,9 @@ pub struct RewardConfig {
     pub clearance_m: f64,
     /// Penalty at zero clearance, falling linearly to 0 at `clearance_m` (paper: 0).
     pub clearance_penalty: f64,
+    /// What the clearance is: `"scan"` (the shortest beam) or `"map"` (distance to the nearest
+    /// obstacle, whatever the heading).
+    pub clearance_from: ClearanceFrom,
     /// Reward per full-speed period of progress along the path to the frontier the features
     /// pointed at in the previous step (needs `observation.frontier`; paper: 0).
     pub frontier_progress: f64,
@@ -316,6 +338,7 @@ impl Default for RewardConfig {
             step_cost: 0.0,
             clearance_m: 0.0,
             clearance_penalty: 0.0,
+            clearance_from: ClearanceFrom::Scan,
             frontier_progress: 0.0,
             arc_penalty: 0.0,
         }
@@ -414,12 +437,12 @@ impl SimConfig {
         Ok(config)
     }
 
-    /// Length of the observation vector: the beams, plus 3 with `observation.frontier`, plus 2
-    /// with `observation.previous_action`.
+    /// Length of the observation vector: the beams, plus 3 + `frontier_sectors` with
+    /// `observation.frontier`, plus 2 with `observation.previous_action`.
     pub fn observation_dim(&self) -> usize {
         let o = &self.observation;
         self.laser.beams as usize
-            + if o.frontier { FRONTIER_FEATURES } else { 0 }
+            + if o.frontier { FRONTIER_FEATURES + o.frontier_sectors as usize } else { 0 }
             + if o.previous_action { PREVIOUS_ACTION_FEATURES } else { 0 }
     }
 
@@ -524,6 +547,10 @@ impl SimConfig {
         c.range_open_low("observation.distance_scale_m", ob.distance_scale_m, 0.0, 10_000.0);
         c.range_u32("observation.frontier_patience_steps", ob.frontier_patience_steps, 1, 1_000_000);
         c.range_u32("observation.frontier_stall_steps", ob.frontier_stall_steps, 0, 1_000_000);
+        c.range_u32("observation.frontier_sectors", ob.frontier_sectors, 0, 64);
+        if ob.frontier_sectors > 0 && !ob.frontier {
+            c.fail("observation.frontier_sectors", "needs observation.frontier = true".into());
+        }
         let e = &self.episode;
         c.range_u32("episode.max_steps", e.max_steps, 1, 1_000_000);
         c.range_open_low("episode.explored_coverage", e.explored_coverage, 0.0, 1.0);

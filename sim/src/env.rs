@@ -6,11 +6,11 @@
 //! `bump_identical_poses` identical poses, explored at `explored_coverage`, truncated at
 //! `max_steps`). No I/O, no allocation per step, deterministic given the reset seed.
 
-use crate::config::{RangeTerm, SimConfig, StartConfig, FRONTIER_FEATURES, PREVIOUS_ACTION_FEATURES};
+use crate::config::{ClearanceFrom, RangeTerm, SimConfig, StartConfig, FRONTIER_FEATURES, PREVIOUS_ACTION_FEATURES};
 use crate::grid::{GridError, GroundTruth};
 use crate::laser::{cast, BeamLayout};
 use crate::occupancy::OccupancyMap;
-use crate::plan::Planner;
+use crate::plan::{GoalProgress, Planner};
 use crate::robot::{drive, pose, CollisionGrid, Pose};
 use crate::{config::ProceduralConfig, maps};
 use nalgebra::Point2;
@@ -175,9 +175,6 @@ pub enum StepError {
 
 /// Random start draws before giving up.
 pub const START_DRAWS_MAX: u32 = 100_000;
-/// Path-length decrease that counts as progress towards the frontier goal
-/// (`observation.frontier_stall_steps`), metres: the frontier explorer's.
-pub const STALL_PROGRESS_M: f64 = 0.05;
 
 /// One simulated robot exploring one map.
 #[derive(Debug, Clone)]
@@ -209,10 +206,8 @@ struct FrontierFeatures {
     path: Vec<usize>,
     goal: Option<usize>,
     steps_at_goal: u32,
-    /// Shortest path length to `goal` so far, metres, and steps since it last shrank by
-    /// `STALL_PROGRESS_M`.
-    best_m: f64,
-    stalled: u32,
+    /// Progress towards `goal` (`observation.frontier_stall_steps`).
+    progress: GoalProgress,
     /// Path-length progress towards the previous step's goal, metres (0 without one).
     progress_m: f64,
 }
@@ -236,8 +231,7 @@ impl Env {
                 path: Vec::new(),
                 goal: None,
                 steps_at_goal: 0,
-                best_m: f64::INFINITY,
-                stalled: 0,
+                progress: GoalProgress::default(),
                 progress_m: 0.0,
             })
         });
@@ -299,8 +293,7 @@ impl Env {
             f.planner.clear_blacklist();
             f.goal = None;
             f.steps_at_goal = 0;
-            f.best_m = f64::INFINITY;
-            f.stalled = 0;
+            f.progress.reset();
             f.progress_m = 0.0;
         }
         self.scan();
@@ -407,7 +400,8 @@ impl Env {
         }
     }
 
-    /// Writes the three frontier features after the ranges (see `ObservationConfig`).
+    /// Writes the three frontier features and the frontier sectors after the ranges (see
+    /// `ObservationConfig`).
     fn frontier_features(&mut self) {
         let Some(f) = self.frontier.as_deref_mut() else { return };
         let o = &self.config.observation;
@@ -434,18 +428,12 @@ impl Env {
             } else {
                 f.goal = Some(goal);
                 f.steps_at_goal = 0;
-                f.best_m = f64::INFINITY;
-                f.stalled = 0;
+                f.progress.reset();
             }
             let distance_m = f.planner.distance_m(goal).unwrap_or(f64::INFINITY);
-            if distance_m < f.best_m - STALL_PROGRESS_M {
-                f.best_m = distance_m;
-                f.stalled = 0;
-            } else {
-                f.stalled += 1;
-            }
+            let stalled_steps = f.progress.observe(distance_m);
             let arrived = distance_m <= f.planner.cell_m() && f.steps_at_goal >= o.frontier_patience_steps;
-            let stalled = o.frontier_stall_steps > 0 && f.stalled >= o.frontier_stall_steps;
+            let stalled = o.frontier_stall_steps > 0 && stalled_steps >= o.frontier_stall_steps;
             if arrived || stalled {
                 f.planner.blacklist(goal, 1);
                 f.goal = None;
@@ -458,6 +446,12 @@ impl Env {
         }
         let beams = self.layout.beams();
         self.observation[beams..beams + FRONTIER_FEATURES].copy_from_slice(&features);
+        let sectors = o.frontier_sectors as usize;
+        if sectors > 0 {
+            let first = beams + FRONTIER_FEATURES;
+            let out = &mut self.observation[first..first + sectors];
+            f.planner.frontier_sectors(&at, self.pose.rotation.angle(), o.distance_scale_m, out);
+        }
     }
 
     /// Applies `action = [v_mps, w_radps]` (clamped to the robot's bounds) for one control period.
@@ -511,8 +505,17 @@ impl Env {
             let (v_max, w_max) = (robot.v_max_mps.abs().max(1e-9), robot.w_max_radps.abs().max(1e-9));
             reward -= r.arc_penalty * (v / v_max).abs() * (w / w_max).abs();
         }
-        if r.clearance_m > 0.0 && shortest_range_m < r.clearance_m {
-            reward -= r.clearance_penalty * (r.clearance_m - shortest_range_m) / r.clearance_m;
+        if r.clearance_m > 0.0 {
+            let clearance_m = match r.clearance_from {
+                ClearanceFrom::Scan => shortest_range_m,
+                ClearanceFrom::Map => {
+                    let at = Point2::from(self.pose.translation.vector);
+                    crate::robot::nearest_occupied_m(&self.world.truth, &at, r.clearance_m)
+                }
+            };
+            if clearance_m < r.clearance_m {
+                reward -= r.clearance_penalty * (r.clearance_m - clearance_m) / r.clearance_m;
+            }
         }
         if explored_now {
             reward += r.explored_bonus;
@@ -550,7 +553,8 @@ impl Env {
     }
 
     /// The latest observation: each beam's range divided by max range (no return = 1), then the
-    /// frontier features when `observation.frontier` is on, then the previous command when
+    /// frontier features (3, then `frontier_sectors`) when `observation.frontier` is on, then
+    /// the previous command when
     /// `observation.previous_action` is on.
     pub fn observation(&self) -> &[f32] {
         &self.observation

@@ -6,7 +6,7 @@
 //! All of them drive through [`PathFollower`], which respects the robot's v and w limits.
 
 use crate::env::Env;
-use crate::plan::Planner;
+use crate::plan::{GoalProgress, Planner};
 use crate::robot::Pose;
 use nalgebra::{Point2, Vector2};
 use rand::{Rng, SeedableRng};
@@ -192,8 +192,7 @@ pub struct FrontierExplorer {
     follower: PathFollower,
     path: Vec<usize>,
     goal: Option<usize>,
-    best_distance_m: f64,
-    stalled: u32,
+    progress: GoalProgress,
     anchor: Point2<f64>,
     still: u32,
     /// Periods without getting closer to the goal before it is blacklisted.
@@ -211,8 +210,7 @@ impl FrontierExplorer {
             follower: PathFollower::default(),
             path: Vec::new(),
             goal: None,
-            best_distance_m: f64::INFINITY,
-            stalled: 0,
+            progress: GoalProgress::default(),
             anchor: Point2::origin(),
             still: 0,
             patience: 8,
@@ -253,8 +251,7 @@ impl Explorer for FrontierExplorer {
         }
         self.planner.clear_blacklist();
         self.goal = None;
-        self.stalled = 0;
-        self.best_distance_m = f64::INFINITY;
+        self.progress.reset();
     }
 
     fn act(&mut self, env: &Env) -> [f32; 2] {
@@ -277,18 +274,12 @@ impl Explorer for FrontierExplorer {
             let Some(goal) = self.choose(env) else { break };
             if self.goal != Some(goal) {
                 self.goal = Some(goal);
-                self.stalled = 0;
-                self.best_distance_m = f64::INFINITY;
+                self.progress.reset();
             }
             let distance_m = self.planner.distance_m(goal).unwrap_or(f64::INFINITY);
-            if distance_m < self.best_distance_m - crate::env::STALL_PROGRESS_M {
-                self.best_distance_m = distance_m;
-                self.stalled = 0;
-            } else {
-                self.stalled += 1;
-            }
+            let stalled = self.progress.observe(distance_m);
             let reached = distance_m < 0.5 * self.planner.cell_m();
-            if self.stalled > self.patience || (reached && self.stalled > 2) {
+            if stalled > self.patience || (reached && stalled > 2) {
                 self.planner.blacklist(goal, 2);
                 self.goal = None;
                 continue;
@@ -359,8 +350,7 @@ pub struct GwoExplorer {
     rng: ChaCha8Rng,
     path: Vec<usize>,
     goal: Option<usize>,
-    best_distance_m: f64,
-    stalled: u32,
+    progress: GoalProgress,
 }
 
 impl GwoExplorer {
@@ -373,8 +363,7 @@ impl GwoExplorer {
             rng: ChaCha8Rng::seed_from_u64(0),
             path: Vec::new(),
             goal: None,
-            best_distance_m: f64::INFINITY,
-            stalled: 0,
+            progress: GoalProgress::default(),
         }
     }
 
@@ -453,21 +442,15 @@ impl Explorer for GwoExplorer {
         let range_m = env.beams().max_range_m();
         if let Some(goal) = self.goal {
             let d = self.planner.distance_m(goal).unwrap_or(f64::INFINITY);
-            if d < self.best_distance_m - crate::env::STALL_PROGRESS_M {
-                self.best_distance_m = d;
-                self.stalled = 0;
-            } else {
-                self.stalled += 1;
-            }
+            let stalled = self.progress.observe(d);
             let seen = self.planner.visible_unknown(&self.planner.center(goal), range_m, self.params.rays) == 0;
-            if d < 0.3 || d == f64::INFINITY || self.stalled > self.params.patience || seen {
+            if d < 0.3 || d == f64::INFINITY || stalled > self.params.patience || seen {
                 self.goal = None;
             }
         }
         if self.goal.is_none() {
             self.goal = self.optimise(env);
-            self.best_distance_m = f64::INFINITY;
-            self.stalled = 0;
+            self.progress.reset();
             if self.goal.is_none() {
                 // Nothing unknown in view of any wolf: fall back to the nearest frontier.
                 self.goal = self.planner.search(&at, true);

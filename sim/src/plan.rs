@@ -20,6 +20,49 @@ use nalgebra::{Point2, Vector2};
 
 /// Unobserved map cells a frontier's neighbourhood must hold.
 pub const FRONTIER_MIN_UNKNOWN: u32 = 2;
+
+/// Path-length decrease that counts as progress towards a goal ([`GoalProgress`]), metres.
+pub const STALL_PROGRESS_M: f64 = 0.05;
+
+/// "Is the robot still getting closer to its goal?": the shortest path length to the goal so
+/// far and the periods since it last shrank by [`STALL_PROGRESS_M`]. The frontier and GWO
+/// explorers drop a goal that stalls for too long, and so do the frontier observation features
+/// (`observation.frontier_stall_steps`).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct GoalProgress {
+    best_m: f64,
+    stalled: u32,
+}
+
+impl Default for GoalProgress {
+    fn default() -> Self {
+        Self { best_m: f64::INFINITY, stalled: 0 }
+    }
+}
+
+impl GoalProgress {
+    /// Forgets the goal (a new one starts with no progress and no stall).
+    pub fn reset(&mut self) {
+        *self = Self::default();
+    }
+
+    /// Records this period's path length to the goal (infinite when unreachable); returns the
+    /// periods since the last progress.
+    pub fn observe(&mut self, distance_m: f64) -> u32 {
+        if distance_m < self.best_m - STALL_PROGRESS_M {
+            self.best_m = distance_m;
+            self.stalled = 0;
+        } else {
+            self.stalled += 1;
+        }
+        self.stalled
+    }
+
+    /// Periods since the last progress.
+    pub fn stalled(&self) -> u32 {
+        self.stalled
+    }
+}
 /// Chamfer cost of an orthogonal move.
 const ORTHOGONAL: u32 = 5;
 /// Chamfer cost of a diagonal move.
@@ -372,6 +415,33 @@ impl Planner {
             let p = a + (b - a) * (k as f64 / n.max(1) as f64);
             self.cell_of(&p).is_some_and(|c| self.traversable[c] || path.contains(&c))
         })
+    }
+
+    /// After a full [`Planner::search`] from `at`: for each of `out.len()` equal sectors around
+    /// the robot (sector 0 centred on `heading_rad`, the others counter-clockwise), 1 - d /
+    /// `scale_m` for the nearest reachable frontier cell whose centre lies in the sector (d its
+    /// path length, capped at `scale_m`), 0 when there is none. O(cells).
+    pub fn frontier_sectors(&self, at: &Point2<f64>, heading_rad: f64, scale_m: f64, out: &mut [f32]) {
+        out.fill(0.0);
+        let n = out.len();
+        if n == 0 {
+            return;
+        }
+        let width = std::f64::consts::TAU / n as f64;
+        for c in 0..self.len() {
+            if self.dist[c] == UNREACHED || !self.is_frontier(c) {
+                continue;
+            }
+            let d = self.dist[c] as f64 / ORTHOGONAL as f64 * self.cell_m;
+            let value = (1.0 - d / scale_m).max(0.0) as f32;
+            if value == 0.0 {
+                continue;
+            }
+            let to = self.center(c) - at;
+            let bearing = to.y.atan2(to.x) - heading_rad + 0.5 * width;
+            let k = (bearing.rem_euclid(std::f64::consts::TAU) / width) as usize % n;
+            out[k] = out[k].max(value);
+        }
     }
 
     /// Frontier clusters of the region the last full search reached (8-connected frontier

@@ -291,3 +291,34 @@ fn fused_adam_equals_burns_adam() {
     }
     assert!(moved * 2 > total, "only {moved} of {total} parameters moved");
 }
+
+#[test]
+fn a_learning_rate_scale_scales_the_first_adam_step() {
+    // Adam's first step is lr x g / (|g| + eps): proportional to the learning rate. The critic
+    // step comes first, so the two agents' critics see the same gradient.
+    let config = small_config(4);
+    let batch = random_minibatch(&config, 64, 5);
+    let step = |scale: Option<f64>| {
+        let mut agent = Agent::new(&config, &NoiseConfig::default()).unwrap();
+        if let Some(scale) = scale {
+            agent.set_learning_rate_scale(scale);
+        }
+        let before = parameters(agent.critic());
+        agent.critic_step(&batch);
+        let after = parameters(agent.critic());
+        before.iter().flatten().zip(after.iter().flatten()).map(|(b, a)| a - b).collect::<Vec<f32>>()
+    };
+    let (full, half, unset) = (step(Some(1.0)), step(Some(0.5)), step(None));
+    assert_eq!(full, unset, "scale 1 is the config's learning rate");
+    assert!(full.iter().any(|d| d.abs() > 1e-4), "the step moved the critic");
+    for (f, h) in full.iter().zip(&half) {
+        assert!((h - 0.5 * f).abs() <= 2e-3 * f.abs() + 1e-6, "{h} vs half of {f}");
+    }
+}
+
+#[test]
+#[should_panic(expected = "not in (0, 1]")]
+fn a_learning_rate_scale_outside_0_1_is_refused() {
+    let config = small_config(4);
+    Agent::new(&config, &NoiseConfig::default()).unwrap().set_learning_rate_scale(0.0);
+}

@@ -34,6 +34,9 @@ fn obs_dim_must_equal_the_observation_size() {
     check("", &["agent.obs_dim=7"], &["agent.obs_dim", "laser.beams 4", "got 7"]);
     check("", &["observation.frontier=true"], &["agent.obs_dim", "observation size 7", "got 4"]);
     check("", &["observation.previous_action=true"], &["agent.obs_dim", "observation size 6", "got 4"]);
+    let sectors = ["observation.frontier=true", "observation.frontier_sectors=4"];
+    check("", &sectors, &["agent.obs_dim", "observation size 11", "got 4"]);
+    check("", &["observation.frontier_sectors=4"], &["observation.frontier_sectors", "needs observation.frontier"]);
 }
 
 #[test]
@@ -59,6 +62,11 @@ fn bounds_are_checked_with_the_field_and_range() {
     check("", &["agent.tau=2.0"], &["agent.tau", "(0, 1]", "got 2"]);
     check("", &["run.learner_address=nowhere"], &["run.learner_address"]);
     check("", &["noise.sigma=-1.0"], &["noise.sigma"]);
+    check("", &["learner.validate_rounds_kept=20000"], &["learner.validate_rounds_kept", "[0, 10000]"]);
+    check("", &["learner.learning_rate_final_scale=0"], &["learner.learning_rate_final_scale", "(0, 1]"]);
+    let schedule = ["learner.learning_rate_final_scale=0.1", "learner.wall_time_max_s=0"];
+    check("", &schedule, &["learner.learning_rate_final_scale", "needs learner.wall_time_max_s"]);
+    check("", &["learner.learning_rate_final_scale=0.1", "learner.wall_time_max_s=60"], &[]);
 }
 
 #[test]

@@ -171,6 +171,7 @@ async fn the_wall_time_stops_a_run_and_validation_keeps_the_best_policy() {
             "learner.validate_episodes=2",
             "learner.validate_every_s=1.0",
             "learner.validate_metre_cost=0.01",
+            "learner.validate_rounds_kept=2",
             "episode.max_steps=20",
         ],
     );
@@ -198,4 +199,8 @@ async fn the_wall_time_stops_a_run_and_validation_keeps_the_best_policy() {
     assert_eq!(best[0].0, *best_updates.last().unwrap());
     let checkpoint = learner::checkpoint::read_checkpoint(&best[0].1).unwrap();
     ddpg::Agent::from_checkpoint_bytes(&config.agent, &config.noise, &checkpoint.agent).unwrap();
+    // rounds/ holds the newest 2 rounds' policies, whichever was best.
+    let round_updates: Vec<u64> = rows.iter().map(|r| r.split(',').next().unwrap().parse().unwrap()).collect();
+    let rounds: Vec<u64> = list_checkpoints(&run_dir.path().join("rounds")).unwrap().into_iter().map(|c| c.0).collect();
+    assert_eq!(rounds, round_updates[round_updates.len() - 2..].to_vec(), "{log}");
 }

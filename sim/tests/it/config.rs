@@ -34,7 +34,7 @@ fn the_shipped_configs_parse() {
         k_linear: -0.6,
         q_angular: -0.2,
         d_range: 0.0,
-        f_explored: 0.01,
+        f_explored: 0.005,
         step_cost: 0.15,
         explored_bonus: 20.0,
         clearance_m: 0.35,

@@ -185,3 +185,33 @@ fn a_batch_steps_like_single_envs_on_one_or_two_threads() {
         }
     }
 }
+
+#[test]
+fn a_map_clearance_does_not_change_as_the_robot_turns() {
+    // 0.25 m from the wall at x = 20, facing away from it (the wall in the laser's blind sector),
+    // turning on the spot; only the clearance term is on.
+    let rewards = |from: sim::config::ClearanceFrom| {
+        let mut config = SimConfig::default();
+        config.reward = sim::config::RewardConfig {
+            k_linear: 0.0,
+            q_angular: 0.0,
+            d_range: 0.0,
+            f_explored: 0.0,
+            clearance_m: 0.35,
+            clearance_penalty: 0.3,
+            clearance_from: from,
+            ..config.reward
+        };
+        let mut env = Env::with_map(&config, builtin("simple"));
+        env.reset(1, &Start::Pose(pose(19.75, 7.5, std::f64::consts::PI))).unwrap();
+        (0..8).map(|_| env.step([0.0, 0.4]).unwrap().reward).collect::<Vec<f64>>()
+    };
+    let want = -0.3 * (0.35 - 0.25) / 0.35;
+    for r in rewards(sim::config::ClearanceFrom::Map) {
+        assert!((r - want).abs() < 1e-9, "{r} vs {want}");
+    }
+    // The shortest beam sees the wall at its nearest only when the robot faces it.
+    let scan = rewards(sim::config::ClearanceFrom::Scan);
+    assert!(scan[0] > want + 0.03, "{scan:?}");
+    assert!(scan.iter().any(|r| (r - want).abs() < 0.002), "{scan:?}");
+}

@@ -6,7 +6,7 @@ use sim::config::SimConfig;
 use sim::env::{EndReason, Env, Start};
 use sim::explore::{self, Explorer, PathFollower};
 use sim::grid::GroundTruth;
-use sim::plan::Planner;
+use sim::plan::{GoalProgress, Planner, STALL_PROGRESS_M};
 
 /// An empty room of `w x h` metres inside 0.2 m walls, 0.1 m cells.
 fn open_room(w: f64, h: f64) -> GroundTruth {
@@ -123,8 +123,8 @@ fn frontier_features_lead_a_scripted_follower_through_the_room() {
         while env.episode().end.is_none() {
             let o = env.observation();
             assert!(o.iter().all(|v| v.is_finite() && (-1.0..=1.0).contains(v)), "{o:?}");
-            let b = o.len() - 3;
-            let bearing = (o[b] as f64).atan2(o[b + 1] as f64) + env.pose().rotation.angle();
+            let f = env.frontier_observation().expect("frontier features on");
+            let bearing = (f[0] as f64).atan2(f[1] as f64) + env.pose().rotation.angle();
             let target =
                 Point2::from(env.pose().translation.vector) + nalgebra::Vector2::new(bearing.cos(), bearing.sin());
             let a = follower.action(&env, &target);
@@ -188,9 +188,8 @@ fn frontier_progress_rewards_heading_for_the_frontier() {
         // change while turning, so re-read it each period), then drive one period.
         let mut a = env.clone();
         let bearing = |env: &Env| {
-            let o = env.observation();
-            let b = o.len() - 3;
-            (o[b] as f64).atan2(o[b + 1] as f64)
+            let f = env.frontier_observation().expect("frontier features on");
+            (f[0] as f64).atan2(f[1] as f64)
         };
         let drive = |env: &mut Env, flip: f64| {
             for _ in 0..40 {
@@ -292,4 +291,69 @@ fn a_frontier_the_robot_makes_no_progress_to_is_dropped_after_the_stall_steps() 
     }
     // Dropped on the 4th step without progress (the reset sets the goal's best distance).
     assert_eq!(changed_at, Some(4));
+}
+
+#[test]
+fn goal_progress_counts_periods_without_5_cm_of_progress() {
+    let mut p = GoalProgress::default();
+    // The first finite distance is progress; an unreachable goal never is.
+    assert_eq!(p.observe(f64::INFINITY), 1);
+    assert_eq!(p.observe(3.0), 0);
+    // Less than STALL_PROGRESS_M closer is a stall, and so is getting farther.
+    assert_eq!(p.observe(3.0 - 0.5 * STALL_PROGRESS_M), 1);
+    assert_eq!(p.observe(4.0), 2);
+    // Progress is measured from the best distance so far, not the last one.
+    assert_eq!(p.observe(3.0 - 1.5 * STALL_PROGRESS_M), 0);
+    assert_eq!(p.stalled(), 0);
+    assert_eq!(p.observe(3.0 - 1.5 * STALL_PROGRESS_M), 1);
+    p.reset();
+    assert_eq!(p, GoalProgress::default());
+    assert_eq!(p.observe(10.0), 0);
+}
+
+#[test]
+fn frontier_sectors_place_the_nearest_frontiers_around_the_robot() {
+    let mut config = SimConfig::default();
+    config.observation.frontier = true;
+    config.observation.previous_action = true;
+    config.observation.frontier_sectors = 8;
+    let beams = config.laser.beams as usize;
+    assert_eq!(config.observation_dim(), beams + 3 + 8 + 2);
+    let width = std::f64::consts::TAU / 8.0;
+    let mut with_frontier_ahead = 0;
+    for seed in 0..6 {
+        let mut env = Env::with_map(&config, small_room(seed));
+        let o = env.reset(seed, &Start::Random).unwrap().to_vec();
+        let sectors = &o[beams + 3..beams + 11];
+        // The env's block is what a planner of its own on the robot's map computes.
+        let mut planner = Planner::new(&env.world().truth, 0.2);
+        planner.update(env.occupancy());
+        let at = Point2::from(env.pose().translation.vector);
+        planner.search(&at, false);
+        let heading = env.pose().rotation.angle();
+        let mut own = [0.0f32; 8];
+        planner.frontier_sectors(&at, heading, 10.0, &mut own);
+        assert_eq!(sectors, own, "seed {seed}");
+        assert!(sectors.iter().all(|v| (0.0..=1.0).contains(v)), "{sectors:?}");
+        // The frontier the three features point at is in some sector, as close or closer.
+        let f = env.frontier_observation().unwrap();
+        let best = sectors.iter().copied().fold(0.0f32, f32::max);
+        assert!(best >= 1.0 - f[2] - 1e-5, "seed {seed}: {sectors:?} vs {f:?}");
+        with_frontier_ahead += (sectors[0] > 0.0) as u32;
+        // Turning the heading by one sector shifts the block by one.
+        let mut turned = [0.0f32; 8];
+        planner.frontier_sectors(&at, heading + width, 10.0, &mut turned);
+        for k in 0..8 {
+            assert_eq!(turned[k], own[(k + 1) % 8], "seed {seed} sector {k}: {own:?} vs {turned:?}");
+        }
+        // The previous command still comes last.
+        assert_eq!(&o[o.len() - 2..], [0.0, 0.0]);
+    }
+    assert!(with_frontier_ahead > 0, "no start had a frontier ahead");
+    // The sectors come from the frontier features' planner.
+    let mut bad = config.clone();
+    bad.observation.frontier = false;
+    bad.reward.frontier_progress = 0.0;
+    let error = bad.validate("run.toml").unwrap_err().to_string();
+    assert!(error.contains("observation.frontier_sectors") && error.contains("needs observation.frontier"), "{error}");
 }

@@ -156,3 +156,40 @@ fn map_indices_stay_in_bounds_even_for_rays_leaving_the_grid() {
     assert!(truth.cell_of(&Point2::new(high.x, low.y + 0.5)).is_none());
     assert!(truth.cell_of(&Point2::new(low.x + 0.5, high.y + 1e-9)).is_none());
 }
+
+/// Distance to the nearest occupied cell or the grid's edge, by brute force over every cell.
+fn brute_nearest_m(truth: &GroundTruth, x: f64, y: f64) -> f64 {
+    let (low, high) = truth.bounds_m();
+    let mut best = (x - low.x).min(y - low.y).min(high.x - x).min(high.y - y).max(0.0);
+    let res = truth.resolution_m();
+    for iy in 0..truth.height() {
+        for ix in 0..truth.width() {
+            if truth.is_occupied(truth.index(ix, iy)) {
+                let (x0, y0) = (low.x + ix as f64 * res, low.y + iy as f64 * res);
+                best = best.min((x - x.clamp(x0, x0 + res)).hypot(y - y.clamp(y0, y0 + res)));
+            }
+        }
+    }
+    best
+}
+
+#[test]
+fn nearest_occupied_matches_brute_force_and_the_overlap_test() {
+    let mut runner = TestRunner::new(proptest_config(200, 23));
+    runner
+        .run(&(any::<u64>(), 0.0f64..1.0, 0.0f64..1.0, 0.05f64..1.5), |(seed, fx, fy, within_m)| {
+            let truth = small_room(seed % 8);
+            let (low, high) = truth.bounds_m();
+            let (x, y) = (low.x + fx * (high.x - low.x), low.y + fy * (high.y - low.y));
+            let got = sim::robot::nearest_occupied_m(&truth, &Point2::new(x, y), within_m);
+            let want = brute_nearest_m(&truth, x, y).min(within_m);
+            prop_assert!((got - want).abs() < 1e-9, "at ({x}, {y}) within {within_m}: {got} vs {want}");
+            // A disk overlaps an obstacle exactly when the nearest one is closer than its radius.
+            let r = 0.18;
+            if (want - r).abs() > 1e-6 && within_m > r {
+                prop_assert_eq!(brute_overlaps(&truth, x, y, r), want < r, "at ({}, {}): {}", x, y, want);
+            }
+            Ok(())
+        })
+        .unwrap();
+}
