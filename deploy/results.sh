@@ -14,7 +14,8 @@ out=$(cd "$out" && pwd)
 cd "$root"
 cargo build --release -p replay -p learner -p actor -p eval
 eval_bin="$root/target/release/eval"
-common=(--maps simple,obstacles,heldout --heldout 50 --episodes 30 --seed 1 --quiet)
+source "$root/deploy/eval_set.sh"
+common=("${eval_set[@]}" --quiet)
 
 train() { # name config
   local name=$1 config=$2 start end

@@ -9,16 +9,22 @@ set -euo pipefail
 root=$(cd "$(dirname "$0")/.." && pwd)
 run=${1:?usage: deploy/rounds.sh RUN_DIR [eval run args...]}
 shift
+source "$root/deploy/eval_set.sh"
 eval_bin="$root/target/release/eval"
 [[ -x "$eval_bin" ]] || (cd "$root" && cargo build --release -p eval)
 [[ -d "$run/rounds" ]] || { echo "rounds.sh: no $run/rounds (train with --set learner.validate_rounds_kept=N)" >&2; exit 1; }
 printf '%-9s %-22s | %-24s | %-24s | %-24s\n' updates "validation: cov, m" "simple: cov, m, %/m" \
   "obstacles: cov, m, %/m" "heldout: cov, m, %/m"
-for checkpoint in $(ls "$run"/rounds/ckpt-*.bin | sort); do
+errors=$(mktemp)
+trap 'rm -f "$errors"' EXIT
+# Zero-padded update counts: the glob's order is the rounds' order.
+for checkpoint in "$run"/rounds/ckpt-*.bin; do
   updates=$((10#$(basename "$checkpoint" .bin | sed 's/^ckpt-//')))
   validation=$(awk -F, -v u="$updates" '$1 == u { printf "%.4f, %.1f", $3, $6 }' "$run/validation.csv")
-  groups=$("$eval_bin" run --run "$run" --checkpoint "$checkpoint" --maps simple,obstacles,heldout \
-    --heldout 50 --episodes 30 --seed 1 --quiet "$@" 2>/dev/null |
-    awk '$1 == "ddpg" { printf "| %-24s ", $4 ", " $8 ", " $12 }')
+  if ! table=$("$eval_bin" run --run "$run" --checkpoint "$checkpoint" "${eval_set[@]}" --quiet "$@" 2>"$errors"); then
+    cat "$errors" >&2
+    exit 1
+  fi
+  groups=$(awk '$1 == "ddpg" { printf "| %-24s ", $4 ", " $8 ", " $12 }' <<<"$table")
   printf '%-9s %-22s %s\n' "$updates" "$validation" "$groups"
 done

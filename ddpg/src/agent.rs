@@ -211,11 +211,6 @@ impl Agent {
         self.learning_rate_scale = scale;
     }
 
-    /// The current learning-rate scale.
-    pub fn learning_rate_scale(&self) -> f64 {
-        self.learning_rate_scale
-    }
-
     /// Updates done so far.
     pub fn update_count(&self) -> u64 {
         self.update_count

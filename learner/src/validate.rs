@@ -112,6 +112,7 @@ pub struct Validator {
     last: Instant,
     best: Option<f64>,
     dir: PathBuf,
+    rounds_dir: PathBuf,
     log: std::fs::File,
 }
 
@@ -146,6 +147,7 @@ impl Validator {
             last: Instant::now(),
             best,
             dir: run_dir.join("best"),
+            rounds_dir: run_dir.join("rounds"),
             log,
         }))
     }
@@ -199,8 +201,7 @@ impl Validator {
                 write_checkpoint(&self.dir, &checkpoint, 1)?;
             }
             if self.rounds_kept > 0 {
-                let rounds = self.dir.with_file_name("rounds");
-                write_checkpoint(&rounds, &checkpoint, self.rounds_kept)?;
+                write_checkpoint(&self.rounds_dir, &checkpoint, self.rounds_kept)?;
             }
         }
         writeln!(

@@ -554,8 +554,7 @@ impl Env {
 
     /// The latest observation: each beam's range divided by max range (no return = 1), then the
     /// frontier features (3, then `frontier_sectors`) when `observation.frontier` is on, then
-    /// the previous command when
-    /// `observation.previous_action` is on.
+    /// the previous command when `observation.previous_action` is on.
     pub fn observation(&self) -> &[f32] {
         &self.observation
     }

@@ -57,12 +57,8 @@ impl GoalProgress {
         }
         self.stalled
     }
-
-    /// Periods since the last progress.
-    pub fn stalled(&self) -> u32 {
-        self.stalled
-    }
 }
+
 /// Chamfer cost of an orthogonal move.
 const ORTHOGONAL: u32 = 5;
 /// Chamfer cost of a diagonal move.
@@ -429,14 +425,11 @@ impl Planner {
         }
         let width = std::f64::consts::TAU / n as f64;
         for c in 0..self.len() {
-            if self.dist[c] == UNREACHED || !self.is_frontier(c) {
+            let Some(d) = self.distance_m(c) else { continue };
+            if d >= scale_m || !self.is_frontier(c) {
                 continue;
             }
-            let d = self.dist[c] as f64 / ORTHOGONAL as f64 * self.cell_m;
-            let value = (1.0 - d / scale_m).max(0.0) as f32;
-            if value == 0.0 {
-                continue;
-            }
+            let value = (1.0 - d / scale_m) as f32;
             let to = self.center(c) - at;
             let bearing = to.y.atan2(to.x) - heading_rad + 0.5 * width;
             let k = (bearing.rem_euclid(std::f64::consts::TAU) / width) as usize % n;

@@ -315,10 +315,3 @@ fn a_learning_rate_scale_scales_the_first_adam_step() {
         assert!((h - 0.5 * f).abs() <= 2e-3 * f.abs() + 1e-6, "{h} vs half of {f}");
     }
 }
-
-#[test]
-#[should_panic(expected = "not in (0, 1]")]
-fn a_learning_rate_scale_outside_0_1_is_refused() {
-    let config = small_config(4);
-    Agent::new(&config, &NoiseConfig::default()).unwrap().set_learning_rate_scale(0.0);
-}

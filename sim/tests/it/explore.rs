@@ -304,7 +304,6 @@ fn goal_progress_counts_periods_without_5_cm_of_progress() {
     assert_eq!(p.observe(4.0), 2);
     // Progress is measured from the best distance so far, not the last one.
     assert_eq!(p.observe(3.0 - 1.5 * STALL_PROGRESS_M), 0);
-    assert_eq!(p.stalled(), 0);
     assert_eq!(p.observe(3.0 - 1.5 * STALL_PROGRESS_M), 1);
     p.reset();
     assert_eq!(p, GoalProgress::default());
