@@ -459,6 +459,19 @@ pub fn clip_gradients_per_parameter<M: Module, const N: usize>(
     (scalars_out, global_norm)
 }
 
+/// The mean of `modules`' parameters, for modules sharing parameter ids (one network at several
+/// points of its training, as [`Agent::actor`]`().valid()` snapshots are): a running mean built
+/// with [`soft_update`]. `None` for an empty slice.
+pub fn average_modules<M: Module + Clone>(modules: &[M]) -> Option<M> {
+    let (first, rest) = modules.split_first()?;
+    let mut mean = first.clone();
+    for (i, module) in rest.iter().enumerate() {
+        // After k + 1 modules: mean_k+1 = m / (k + 1) + mean_k * k / (k + 1).
+        mean = soft_update(mean, module, 1.0 / (i as f32 + 2.0));
+    }
+    Some(mean)
+}
+
 /// Soft target update on any module pair whose parameters share ids (a target made by
 /// `online.valid()` or a clone): each target parameter becomes `tau * online + (1 - tau) *
 /// target`, computed on the target's (plain) device. Both modules are visited in the same order;

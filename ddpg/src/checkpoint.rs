@@ -27,6 +27,7 @@ use burn::tensor::Bytes;
 use crate::agent::Agent;
 use crate::config::{AgentConfig, ConfigError, NoiseConfig};
 use crate::hash::{ByteReader, Fnv1a64};
+use crate::networks::Actor;
 use crate::noise::NoiseStateError;
 use crate::weights::{load_module_record, module_record_bytes};
 
@@ -299,11 +300,17 @@ fn split_sections(body: &[u8]) -> Result<Vec<&[u8]>, CheckpointError> {
 impl Agent {
     /// The whole learner state as checkpoint bytes.
     pub fn checkpoint_bytes(&self) -> Result<Vec<u8>, CheckpointError> {
+        self.checkpoint_bytes_with_actor(&self.actor)
+    }
+
+    /// Checkpoint bytes with `actor`'s weights (a module of the same network: an average of the
+    /// actor's, say) in the actor section; everything else is this agent's.
+    pub fn checkpoint_bytes_with_actor(&self, actor: &Actor) -> Result<Vec<u8>, CheckpointError> {
         let encode = |section: Section| {
             move |error: burn::store::RecordError| CheckpointError::Encode { section, message: error.to_string() }
         };
         let sections = vec![
-            (Section::Actor as u32, module_record_bytes(&self.actor).map_err(encode(Section::Actor))?),
+            (Section::Actor as u32, module_record_bytes(actor).map_err(encode(Section::Actor))?),
             (Section::Critic as u32, module_record_bytes(&self.critic).map_err(encode(Section::Critic))?),
             (
                 Section::TargetActor as u32,

@@ -29,7 +29,8 @@ pub mod policy;
 pub mod weights;
 
 pub use agent::{
-    clip_gradients_per_parameter, soft_update, ActorStepReport, Agent, CriticStepReport, Minibatch, UpdateReport,
+    average_modules, clip_gradients_per_parameter, soft_update, ActorStepReport, Agent, CriticStepReport, Minibatch,
+    UpdateReport,
 };
 pub use checkpoint::CheckpointError;
 pub use config::{AgentConfig, ConfigError, NoiseConfig, NoiseKind};

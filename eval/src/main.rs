@@ -54,9 +54,10 @@ struct RunArgs {
     /// Run directory of a training run (its newest checkpoint and its configuration).
     #[arg(long)]
     run: Option<PathBuf>,
-    /// A checkpoint file (default: the newest in --run).
+    /// A checkpoint file (default: the best validated one in --run, else its newest). Repeated:
+    /// the policy with the mean of their actor weights (checkpoints of one run).
     #[arg(long)]
-    checkpoint: Option<PathBuf>,
+    checkpoint: Vec<PathBuf>,
     /// Run configuration (default: the run's learner-config.toml; for baselines configs/default.toml).
     #[arg(long)]
     config: Option<PathBuf>,
@@ -212,7 +213,7 @@ fn specs(args: &RunArgs, config: &SimConfig, base_dir: &Path) -> Result<Vec<Epis
 }
 
 fn run(args: RunArgs) -> Result<()> {
-    let learned = args.run.is_some() || args.checkpoint.is_some();
+    let learned = args.run.is_some() || !args.checkpoint.is_empty();
     let controller =
         args.controller.clone().unwrap_or_else(|| if learned { "ddpg".into() } else { "frontier-nearest".into() });
     if controller == "ddpg" && !learned {
@@ -225,13 +226,17 @@ fn run(args: RunArgs) -> Result<()> {
         bail!("--format {}: expected table, csv or jsonl", args.format);
     }
     let (sim_config, base_dir, policy) = if controller == "ddpg" {
-        let loaded = policy::load(args.run.as_deref(), args.checkpoint.as_deref(), args.config.as_deref(), &args.sets)?;
+        let loaded = policy::load(args.run.as_deref(), &args.checkpoint, args.config.as_deref(), &args.sets)?;
         let sim = SimConfig::from_toml_str(
             &loaded.resolved_toml,
             &loaded.config_file.display().to_string(),
             proto::sections::ALL_SECTIONS,
         )?;
-        eprintln!("eval: {} (policy version {})", loaded.checkpoint.display(), loaded.policy.version());
+        let what = match args.checkpoint.len() {
+            0 | 1 => loaded.checkpoint.display().to_string(),
+            n => format!("the mean of {n} checkpoints' weights ({} ...)", loaded.checkpoint.display()),
+        };
+        eprintln!("eval: {what} (policy version {})", loaded.policy.version());
         let base = loaded.config_file.parent().unwrap_or(Path::new(".")).to_path_buf();
         (sim, base, Some(loaded.policy))
     } else {

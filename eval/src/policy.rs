@@ -2,7 +2,8 @@
 //! exploration noise on the env's observation.
 
 use anyhow::{bail, Context, Result};
-use ddpg::Agent;
+use ddpg::burn::module::Module;
+use ddpg::{average_modules, Agent, Policy};
 use std::path::{Path, PathBuf};
 
 /// The deterministic policy mu(s) of a checkpoint (shared with the learner's validation).
@@ -21,18 +22,19 @@ pub struct LoadedRun {
     pub policy: LearnedPolicy,
 }
 
-/// Loads a learner checkpoint (`checkpoint`, else the best validated one under `<run_dir>/best`,
-/// else the newest under `<run_dir>/checkpoints`) with the
-/// configuration of its run: `config` if given, else `<run_dir>/learner-config.toml` (the resolved
-/// file the learner wrote), else the folder above the checkpoint's.
+/// Loads a learner checkpoint (the first of `checkpoints`, else the best validated one under
+/// `<run_dir>/best`, else the newest under `<run_dir>/checkpoints`) with the configuration of its
+/// run: `config` if given, else `<run_dir>/learner-config.toml` (the resolved file the learner
+/// wrote), else the folder above the checkpoint's. With several `checkpoints` (of one run), the
+/// policy holds the mean of their actor weights ([`ddpg::Policy::average`]).
 pub fn load(
     run_dir: Option<&Path>,
-    checkpoint: Option<&Path>,
+    checkpoints: &[PathBuf],
     config: Option<&Path>,
     overrides: &[String],
 ) -> Result<LoadedRun> {
-    let (checkpoint_path, checkpoint) = match (checkpoint, run_dir) {
-        (Some(path), _) => (path.to_path_buf(), learner::checkpoint::read_checkpoint(path)?),
+    let (checkpoint_path, checkpoint) = match (checkpoints.first(), run_dir) {
+        (Some(path), _) => (path.clone(), learner::checkpoint::read_checkpoint(path)?),
         (None, Some(dir)) if dir.join("best").is_dir() => {
             learner::checkpoint::read_newest_checkpoint(&dir.join("best"))?
         }
@@ -51,14 +53,19 @@ pub fn load(
     };
     // The learner's own loading: every section checked, the agent against the simulator.
     let config = learner::LearnerConfig::load(&config_file, overrides)?;
-    let (agent, noise, resolved_toml) = (config.agent, config.noise, config.resolved_toml);
-    let agent = Agent::from_checkpoint_bytes(&agent, &noise, &checkpoint.agent).with_context(|| {
+    let resolved_toml = config.resolved_toml.clone();
+    let agent = Agent::from_checkpoint_bytes(&config.agent, &config.noise, &checkpoint.agent).with_context(|| {
         format!("checkpoint {} does not match {}", checkpoint_path.display(), config_file.display())
     })?;
-    Ok(LoadedRun {
-        resolved_toml,
-        config_file,
-        checkpoint: checkpoint_path,
-        policy: LearnedPolicy::new(agent.policy()),
-    })
+    let (mut actors, mut version) = (vec![agent.actor().valid()], agent.update_count());
+    for path in checkpoints.iter().skip(1) {
+        let bytes = learner::checkpoint::read_checkpoint(path)?.agent;
+        let other = Agent::from_checkpoint_bytes(&config.agent, &config.noise, &bytes)
+            .with_context(|| format!("checkpoint {} does not match {}", path.display(), config_file.display()))?;
+        actors.push(other.actor().valid());
+        version = version.max(other.update_count());
+    }
+    let mean = average_modules(&actors).expect("one actor at least");
+    let policy = Policy::from_actor(&config.agent, &mean, version);
+    Ok(LoadedRun { resolved_toml, config_file, checkpoint: checkpoint_path, policy: LearnedPolicy::new(policy) })
 }

@@ -273,3 +273,61 @@ fn every_simulator_section_is_a_known_run_file_section() {
         );
     }
 }
+
+#[test]
+fn several_checkpoints_are_evaluated_as_the_mean_of_their_actors() {
+    let dir = tempfile::tempdir().unwrap();
+    let config_path = std::path::Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/../configs/default.toml"));
+    let config = learner::LearnerConfig::load(config_path, &[]).unwrap();
+    std::fs::write(dir.path().join("learner-config.toml"), &config.resolved_toml).unwrap();
+    // Two points of one training: the same network after 1 and after 3 updates.
+    let mut agent = ddpg::Agent::new(&config.agent, &config.noise).unwrap();
+    let (obs, act) = (config.agent.obs_dim, config.agent.action_dim);
+    let mut batch = ddpg::Minibatch::with_capacity(8, obs, act);
+    for i in 0..8 {
+        let o: Vec<f32> = (0..obs).map(|j| ((i * obs + j) % 7) as f32 / 7.0).collect();
+        batch.push(&o, &vec![0.1; act], i as f32 / 8.0, &o, false);
+    }
+    let mut paths = Vec::new();
+    for updates in [1, 3] {
+        while agent.update_count() < updates {
+            agent.update(&batch);
+        }
+        let checkpoint = learner::checkpoint::LearnerCheckpoint {
+            updates,
+            episodes: 0,
+            window: Vec::new(),
+            agent: agent.checkpoint_bytes().unwrap(),
+        };
+        paths.push(learner::checkpoint::write_checkpoint(&dir.path().join("rounds"), &checkpoint, 5).unwrap());
+    }
+    let run = |checkpoints: &[&std::path::PathBuf]| {
+        let mut c = eval_bin();
+        c.args(["run", "--run"]).arg(dir.path());
+        for p in checkpoints {
+            c.arg("--checkpoint").arg(p);
+        }
+        c.args(["--maps", "simple", "--episodes", "0", "--set", "episode.max_steps=5", "--format", "csv", "--quiet"]);
+        c.output().unwrap()
+    };
+    let mean = run(&[&paths[0], &paths[1]]);
+    let stderr = String::from_utf8_lossy(&mean.stderr);
+    assert!(mean.status.success(), "{stderr}");
+    assert!(stderr.contains("the mean of 2 checkpoints' weights") && stderr.contains("policy version 3"), "{stderr}");
+    let (one, other) = (run(&[&paths[0]]), run(&[&paths[1]]));
+    assert!(String::from_utf8_lossy(&one.stderr).contains("policy version 1"));
+    // The mean drives the paper's start like neither end point (5 steps of other actions).
+    let rows = |o: &std::process::Output| String::from_utf8_lossy(&o.stdout).lines().nth(1).unwrap().to_string();
+    assert_ne!(rows(&mean), rows(&one), "the mean is not the first checkpoint");
+    assert_ne!(rows(&mean), rows(&other), "the mean is not the second checkpoint");
+    // A checkpoint of another network is refused, naming the file.
+    let mut narrow = config.agent.clone();
+    narrow.actor_hidden_sizes = [16, 16];
+    let bytes = ddpg::Agent::new(&narrow, &config.noise).unwrap().checkpoint_bytes().unwrap();
+    let checkpoint =
+        learner::checkpoint::LearnerCheckpoint { updates: 9, episodes: 0, window: Vec::new(), agent: bytes };
+    let bad = learner::checkpoint::write_checkpoint(&dir.path().join("other"), &checkpoint, 1).unwrap();
+    let refused = run(&[&paths[0], &bad]);
+    assert!(!refused.status.success());
+    assert!(String::from_utf8_lossy(&refused.stderr).contains(&bad.display().to_string()));
+}

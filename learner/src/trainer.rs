@@ -1,11 +1,13 @@
 //! The update loop, on its own thread (burn is synchronous and CPU bound): batches in, DDPG
 //! updates, episode counting and the stop rules, weight publication and checkpoints.
 
+use std::collections::VecDeque;
 use std::path::{Path, PathBuf};
 use std::time::{Instant, SystemTime, UNIX_EPOCH};
 
 use anyhow::Context;
-use ddpg::{Agent, Minibatch};
+use ddpg::burn::module::Module;
+use ddpg::{average_modules, Actor, Agent, Minibatch, Policy};
 use proto::sections::LearnerSection;
 use proto::v1::Weights;
 use serde::Serialize;
@@ -97,6 +99,8 @@ pub struct Trainer {
     metrics: LearnerMetrics,
     started: Instant,
     validator: Option<crate::validate::Validator>,
+    /// The actor at the newest `learner.validate_average_rounds` validation rounds.
+    round_actors: VecDeque<Actor>,
 }
 
 impl Trainer {
@@ -130,6 +134,7 @@ impl Trainer {
             metrics: LearnerMetrics::register(),
             started: Instant::now(),
             validator: None,
+            round_actors: VecDeque::new(),
         };
         trainer.report(false);
         trainer
@@ -146,9 +151,21 @@ impl Trainer {
         if !self.validator.as_ref().is_some_and(|v| v.due()) {
             return Ok(());
         }
-        let policy = self.agent.policy();
+        // The policy scored: the mean of the actor over the newest rounds (just this one's with
+        // validate_average_rounds = 1).
+        let keep = self.config.learner.validate_average_rounds.max(1) as usize;
+        self.round_actors.push_back(self.agent.actor().valid());
+        while self.round_actors.len() > keep {
+            self.round_actors.pop_front();
+        }
+        let (policy, checkpoint) = if self.round_actors.len() == 1 {
+            (self.agent.policy(), self.checkpoint_state(None)?)
+        } else {
+            let mean = average_modules(self.round_actors.make_contiguous()).expect("one actor at least");
+            let policy = Policy::from_actor(&self.config.agent, &mean, self.agent.update_count());
+            (policy, self.checkpoint_state(Some(&mean))?)
+        };
         let elapsed_s = self.started.elapsed().as_secs_f64();
-        let checkpoint = self.checkpoint_state()?;
         let validator = self.validator.as_mut().expect("checked");
         let (v, best) = validator.round(&policy, elapsed_s, || Ok(checkpoint))?;
         tracing::info!(
@@ -163,8 +180,13 @@ impl Trainer {
         Ok(())
     }
 
-    fn checkpoint_state(&self) -> anyhow::Result<LearnerCheckpoint> {
-        let agent = self.agent.checkpoint_bytes().context("encoding the agent checkpoint")?;
+    /// The learner's state; with `actor`, that actor's weights in place of the agent's.
+    fn checkpoint_state(&self, actor: Option<&Actor>) -> anyhow::Result<LearnerCheckpoint> {
+        let agent = match actor {
+            Some(actor) => self.agent.checkpoint_bytes_with_actor(actor),
+            None => self.agent.checkpoint_bytes(),
+        }
+        .context("encoding the agent checkpoint")?;
         Ok(LearnerCheckpoint {
             updates: self.agent.update_count(),
             episodes: self.episodes,
@@ -199,7 +221,7 @@ impl Trainer {
 
     /// Writes a checkpoint of the agent and the learner's counters.
     pub fn checkpoint(&self) -> anyhow::Result<PathBuf> {
-        let checkpoint = self.checkpoint_state()?;
+        let checkpoint = self.checkpoint_state(None)?;
         let path = write_checkpoint(
             &self.run_dir.join("checkpoints"),
             &checkpoint,

@@ -325,6 +325,11 @@ pub struct LearnerSection {
     /// (0 = off: only the best, in `best/`), so rounds can be compared offline with `eval`,
     /// count.
     pub validate_rounds_kept: u32,
+    /// The policy a validation round scores (and keeps in `best/` and `rounds/`) is the mean of
+    /// the actor's weights at the newest this many rounds, the round's own included (fewer
+    /// before there are that many): averaging over the end of training takes out the swing
+    /// from round to round. 1 = the round's own actor, count.
+    pub validate_average_rounds: u32,
     /// Period of the one-line progress log, seconds.
     pub progress_period_s: f64,
     /// Longest wait for replay (connect or a batch) before the learner gives up, seconds.
@@ -350,6 +355,7 @@ impl Default for LearnerSection {
             validate_every_s: 30.0,
             validate_metre_cost: 0.0,
             validate_rounds_kept: 0,
+            validate_average_rounds: 1,
             progress_period_s: 5.0,
             replay_timeout_s: 120.0,
             metrics_address: String::new(),
@@ -386,6 +392,7 @@ impl LearnerSection {
             });
         }
         range_u64("learner.validate_rounds_kept", self.validate_rounds_kept as u64, 0, 10_000)?;
+        range_u64("learner.validate_average_rounds", self.validate_average_rounds as u64, 1, 1_000)?;
         if !(self.wall_time_max_s.is_finite() && (0.0..=1.0e7).contains(&self.wall_time_max_s)) {
             return Err(SectionError {
                 field: "learner.wall_time_max_s".into(),

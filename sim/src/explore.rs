@@ -554,7 +554,7 @@ pub fn run_episode_with(
         let outcome = env.step(action)?;
         on_step(env, Some((action, &outcome)));
     }
-    Ok(env.episode().clone())
+    Ok(*env.episode())
 }
 
 /// [`run_episode_with`] without a per-step hook.

@@ -134,7 +134,7 @@ impl OccupancyMap {
             .map(|index| {
                 let occupied = truth.is_occupied(index);
                 let counts = !occupied && truth.component(index) == coverage_component;
-                occupied as u32 * TRUTH_OCCUPIED | counts as u32 * COUNTS_FOR_COVERAGE
+                (occupied as u32 * TRUTH_OCCUPIED) | (counts as u32 * COUNTS_FOR_COVERAGE)
             })
             .collect();
         self.base_component = coverage_component;

@@ -153,7 +153,7 @@ pub fn drive(
             break;
         }
         pose.translation.vector = translation;
-        pose.rotation = pose.rotation * turn;
+        pose.rotation *= turn;
         motion.distance_m += advance.abs();
     }
     motion

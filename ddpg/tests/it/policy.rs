@@ -48,3 +48,43 @@ fn the_policy_also_matches_after_training() {
         assert!((a - b).abs() <= 1e-5);
     }
 }
+
+#[test]
+fn averaged_actors_hold_the_mean_weights_and_checkpoint_as_the_actor() {
+    use crate::common::{parameters, small_config};
+    use ddpg::burn::module::Module;
+    let config = small_config(5);
+    let mut agent = Agent::new(&config, &NoiseConfig::default()).unwrap();
+    let mut snapshots = Vec::new();
+    for step in 0..3 {
+        for k in 0..4 {
+            agent.update(&random_minibatch(&config, 32, 10 * step + k));
+        }
+        snapshots.push(agent.actor().valid());
+    }
+    let mean = ddpg::average_modules(&snapshots).unwrap();
+    let each: Vec<Vec<Vec<f32>>> = snapshots.iter().map(parameters).collect();
+    let averaged = parameters(&mean);
+    assert_eq!(averaged.len(), each[0].len());
+    let mut differs = false;
+    for (t, tensor) in averaged.iter().enumerate() {
+        for (i, value) in tensor.iter().enumerate() {
+            let expected = (each[0][t][i] + each[1][t][i] + each[2][t][i]) / 3.0;
+            assert!((value - expected).abs() <= 1e-6, "tensor {t} value {i}: {value} vs mean {expected}");
+            differs |= (each[0][t][i] - each[2][t][i]).abs() > 1e-6;
+        }
+    }
+    assert!(differs, "training moved the weights, so the mean is not any one snapshot");
+    assert!(ddpg::average_modules::<ddpg::Actor>(&[]).is_none());
+    // A checkpoint with the mean actor loads back with it, and the rest of the agent's state.
+    let bytes = agent.checkpoint_bytes_with_actor(&mean).unwrap();
+    let loaded = Agent::from_checkpoint_bytes(&config, &NoiseConfig::default(), &bytes).unwrap();
+    assert_eq!(parameters(loaded.actor()), averaged);
+    assert_eq!(parameters(loaded.critic()), parameters(agent.critic()));
+    assert_eq!(loaded.update_count(), agent.update_count());
+    let obs = random_minibatch(&config, 4, 99).obs;
+    let (mut a, mut b) = (vec![0.0; 8], vec![0.0; 8]);
+    ddpg::Policy::from_actor(&config, &mean, 12).act(&obs, 4, &mut a);
+    loaded.policy().act(&obs, 4, &mut b);
+    assert_eq!(a, b);
+}

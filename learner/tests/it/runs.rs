@@ -163,7 +163,8 @@ async fn the_wall_time_stops_a_run_and_validation_keeps_the_best_policy() {
     let run_dir = tempfile::tempdir().unwrap();
     let (replay, controls) = fake_replay::start(4).await;
     controls.gate.send_replace(true);
-    // Validation every second on 2 small rooms (the tiny config's 4-beam robot, 20 steps).
+    // Validation every second on 2 small rooms (the tiny config's 4-beam robot, 20 steps), of the
+    // mean actor over the newest 2 rounds.
     let config = config(
         replay,
         &[
@@ -172,6 +173,7 @@ async fn the_wall_time_stops_a_run_and_validation_keeps_the_best_policy() {
             "learner.validate_every_s=1.0",
             "learner.validate_metre_cost=0.01",
             "learner.validate_rounds_kept=2",
+            "learner.validate_average_rounds=2",
             "episode.max_steps=20",
         ],
     );
@@ -203,4 +205,9 @@ async fn the_wall_time_stops_a_run_and_validation_keeps_the_best_policy() {
     let round_updates: Vec<u64> = rows.iter().map(|r| r.split(',').next().unwrap().parse().unwrap()).collect();
     let rounds: Vec<u64> = list_checkpoints(&run_dir.path().join("rounds")).unwrap().into_iter().map(|c| c.0).collect();
     assert_eq!(rounds, round_updates[round_updates.len() - 2..].to_vec(), "{log}");
+    // From the second round on the policy scored is a mean of two actors: it loads like any.
+    for (_, path) in list_checkpoints(&run_dir.path().join("rounds")).unwrap() {
+        let checkpoint = learner::checkpoint::read_checkpoint(&path).unwrap();
+        ddpg::Agent::from_checkpoint_bytes(&config.agent, &config.noise, &checkpoint.agent).unwrap();
+    }
 }
