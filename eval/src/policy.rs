@@ -26,7 +26,7 @@ pub struct LoadedRun {
 /// `<run_dir>/best`, else the newest under `<run_dir>/checkpoints`) with the configuration of its
 /// run: `config` if given, else `<run_dir>/learner-config.toml` (the resolved file the learner
 /// wrote), else the folder above the checkpoint's. With several `checkpoints` (of one run), the
-/// policy holds the mean of their actor weights ([`ddpg::Policy::average`]).
+/// policy holds the mean of their actor weights ([`ddpg::average_modules`]).
 pub fn load(
     run_dir: Option<&Path>,
     checkpoints: &[PathBuf],
