@@ -54,14 +54,14 @@ pub fn load(
     // The learner's own loading: every section checked, the agent against the simulator.
     let config = learner::LearnerConfig::load(&config_file, overrides)?;
     let resolved_toml = config.resolved_toml.clone();
-    let agent = Agent::from_checkpoint_bytes(&config.agent, &config.noise, &checkpoint.agent).with_context(|| {
-        format!("checkpoint {} does not match {}", checkpoint_path.display(), config_file.display())
-    })?;
+    let decode = |path: &Path, bytes: &[u8]| {
+        Agent::from_checkpoint_bytes(&config.agent, &config.noise, bytes)
+            .with_context(|| format!("checkpoint {} does not match {}", path.display(), config_file.display()))
+    };
+    let agent = decode(&checkpoint_path, &checkpoint.agent)?;
     let (mut actors, mut version) = (vec![agent.actor().valid()], agent.update_count());
     for path in checkpoints.iter().skip(1) {
-        let bytes = learner::checkpoint::read_checkpoint(path)?.agent;
-        let other = Agent::from_checkpoint_bytes(&config.agent, &config.noise, &bytes)
-            .with_context(|| format!("checkpoint {} does not match {}", path.display(), config_file.display()))?;
+        let other = decode(path, &learner::checkpoint::read_checkpoint(path)?.agent)?;
         actors.push(other.actor().valid());
         version = version.max(other.update_count());
     }

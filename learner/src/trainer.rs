@@ -99,7 +99,7 @@ pub struct Trainer {
     metrics: LearnerMetrics,
     started: Instant,
     validator: Option<crate::validate::Validator>,
-    /// The actor at the newest `learner.validate_average_rounds` validation rounds.
+    /// The actor at the newest `learner.validate_average_rounds` validation rounds (empty with 1).
     round_actors: VecDeque<Actor>,
 }
 
@@ -151,16 +151,16 @@ impl Trainer {
         if !self.validator.as_ref().is_some_and(|v| v.due()) {
             return Ok(());
         }
-        // The policy scored: the mean of the actor over the newest rounds (just this one's with
-        // validate_average_rounds = 1).
-        let keep = self.config.learner.validate_average_rounds.max(1) as usize;
-        self.round_actors.push_back(self.agent.actor().valid());
-        while self.round_actors.len() > keep {
-            self.round_actors.pop_front();
-        }
-        let (policy, checkpoint) = if self.round_actors.len() == 1 {
+        // The policy scored: the round's own actor, or with validate_average_rounds = N > 1 the
+        // mean of the actor over the newest N rounds (the deque holds at most N).
+        let keep = self.config.learner.validate_average_rounds as usize;
+        let (policy, checkpoint) = if keep <= 1 {
             (self.agent.policy(), self.checkpoint_state(None)?)
         } else {
+            self.round_actors.push_back(self.agent.actor().valid());
+            while self.round_actors.len() > keep {
+                self.round_actors.pop_front();
+            }
             let mean = average_modules(self.round_actors.make_contiguous()).expect("one actor at least");
             let policy = Policy::from_actor(&self.config.agent, &mean, self.agent.update_count());
             (policy, self.checkpoint_state(Some(&mean))?)

@@ -392,7 +392,7 @@ impl LearnerSection {
             });
         }
         range_u64("learner.validate_rounds_kept", self.validate_rounds_kept as u64, 0, 10_000)?;
-        range_u64("learner.validate_average_rounds", self.validate_average_rounds as u64, 1, 1_000)?;
+        range_u64("learner.validate_average_rounds", self.validate_average_rounds as u64, 1, 100)?;
         if !(self.wall_time_max_s.is_finite() && (0.0..=1.0e7).contains(&self.wall_time_max_s)) {
             return Err(SectionError {
                 field: "learner.wall_time_max_s".into(),

@@ -63,7 +63,7 @@ fn bounds_are_checked_with_the_field_and_range() {
     check("", &["run.learner_address=nowhere"], &["run.learner_address"]);
     check("", &["noise.sigma=-1.0"], &["noise.sigma"]);
     check("", &["learner.validate_rounds_kept=20000"], &["learner.validate_rounds_kept", "[0, 10000]"]);
-    check("", &["learner.validate_average_rounds=0"], &["learner.validate_average_rounds", "[1, 1000]"]);
+    check("", &["learner.validate_average_rounds=0"], &["learner.validate_average_rounds", "[1, 100]"]);
     check("", &["learner.learning_rate_final_scale=0"], &["learner.learning_rate_final_scale", "(0, 1]"]);
     let schedule = ["learner.learning_rate_final_scale=0.1", "learner.wall_time_max_s=0"];
     check("", &schedule, &["learner.learning_rate_final_scale", "needs learner.wall_time_max_s"]);
