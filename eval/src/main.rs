@@ -54,8 +54,9 @@ struct RunArgs {
     /// Run directory of a training run (its newest checkpoint and its configuration).
     #[arg(long)]
     run: Option<PathBuf>,
-    /// A checkpoint file (default: the best validated one in --run, else its newest). Repeated:
-    /// the policy with the mean of their actor weights (checkpoints of one run).
+    /// A checkpoint file (default: the end-of-training mean policy in --run, else its best
+    /// validated one, else its newest). Repeated: the policy with the mean of their actor weights
+    /// (checkpoints of one run).
     #[arg(long)]
     checkpoint: Vec<PathBuf>,
     /// Run configuration (default: the run's learner-config.toml; for baselines configs/default.toml).

@@ -65,6 +65,30 @@ pub struct LearnerSummary {
     pub stop_reason: StopReason,
     /// Mean return of the stop window (`null` without episodes).
     pub mean_return_last_window: Option<f64>,
+    /// The policy in `<run-dir>/average/` (`learner.final_average_rounds` > 1), `null` without.
+    pub average: Option<AverageSummary>,
+}
+
+/// The end-of-run mean policy of `learner-summary.json`: how many rounds' actors it averages and
+/// its validation numbers (the columns of `validation.csv`).
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct AverageSummary {
+    /// Validation rounds averaged.
+    pub rounds: u32,
+    /// Updates at the oldest and the newest of them.
+    pub first_round_updates: u64,
+    /// (The checkpoint itself is tagged with the learner's final update count, as its critic.)
+    pub last_round_updates: u64,
+    /// Mean coverage on the validation episodes, 0..1.
+    pub coverage_mean: f64,
+    /// Worst coverage, 0..1.
+    pub coverage_worst: f64,
+    /// Share of episodes with a collision, 0..1.
+    pub collision_rate: f64,
+    /// Mean metres driven.
+    pub metres_mean: f64,
+    /// The validation score.
+    pub score: f64,
 }
 
 /// The paper's stop rules, in order: the episode budget, the moving mean return (only over a
@@ -99,8 +123,11 @@ pub struct Trainer {
     metrics: LearnerMetrics,
     started: Instant,
     validator: Option<crate::validate::Validator>,
-    /// The actor at the newest `learner.validate_average_rounds` validation rounds (empty with 1).
+    /// The actor at the newest validation rounds, as many as the larger of
+    /// `learner.validate_average_rounds` and `learner.final_average_rounds` (empty when both are 1).
     round_actors: VecDeque<Actor>,
+    /// The update count at which each actor in `round_actors` was taken.
+    round_versions: VecDeque<u64>,
 }
 
 impl Trainer {
@@ -135,6 +162,7 @@ impl Trainer {
             started: Instant::now(),
             validator: None,
             round_actors: VecDeque::new(),
+            round_versions: VecDeque::new(),
         };
         trainer.report(false);
         trainer
@@ -151,19 +179,24 @@ impl Trainer {
         if !self.validator.as_ref().is_some_and(|v| v.due()) {
             return Ok(());
         }
-        // The policy scored: the round's own actor, or with validate_average_rounds = N > 1 the
-        // mean of the actor over the newest N rounds (the deque holds at most N).
-        let keep = self.config.learner.validate_average_rounds as usize;
-        let (policy, checkpoint) = if keep <= 1 {
-            (self.agent.policy(), self.checkpoint_state(None)?)
-        } else {
+        let learner = &self.config.learner;
+        let keep = learner.validate_average_rounds.max(learner.final_average_rounds) as usize;
+        if keep > 1 {
             self.round_actors.push_back(self.agent.actor().valid());
+            self.round_versions.push_back(self.agent.update_count());
             while self.round_actors.len() > keep {
                 self.round_actors.pop_front();
+                self.round_versions.pop_front();
             }
-            let mean = average_modules(self.round_actors.make_contiguous()).expect("one actor at least");
-            let policy = Policy::from_actor(&self.config.agent, &mean, self.agent.update_count());
-            (policy, self.checkpoint_state(Some(&mean))?)
+        }
+        // The policy scored: the round's own actor, or with validate_average_rounds = N > 1 the
+        // mean of the actor over the newest N rounds.
+        let (policy, checkpoint) = match self.mean_of_newest(self.config.learner.validate_average_rounds) {
+            None => (self.agent.policy(), self.checkpoint_state(None)?),
+            Some((mean, _)) => {
+                let policy = Policy::from_actor(&self.config.agent, &mean, self.agent.update_count());
+                (policy, self.checkpoint_state(Some(&mean))?)
+            }
         };
         let elapsed_s = self.started.elapsed().as_secs_f64();
         let validator = self.validator.as_mut().expect("checked");
@@ -178,6 +211,51 @@ impl Trainer {
             "validation"
         );
         Ok(())
+    }
+
+    /// The mean actor over the newest `rounds` kept round actors and how many it averages;
+    /// `None` with `rounds` 1 or none kept.
+    fn mean_of_newest(&mut self, rounds: u32) -> Option<(Actor, usize)> {
+        if rounds <= 1 || self.round_actors.is_empty() {
+            return None;
+        }
+        let actors = self.round_actors.make_contiguous();
+        let newest = &actors[actors.len().saturating_sub(rounds as usize)..];
+        Some((average_modules(newest)?, newest.len()))
+    }
+
+    /// With `learner.final_average_rounds` > 1 and validation rounds done: scores the mean actor
+    /// over the newest rounds and writes it to `<run-dir>/average/` (only that one).
+    fn write_average(&mut self) -> anyhow::Result<Option<AverageSummary>> {
+        let Some((mean, rounds)) = self.mean_of_newest(self.config.learner.final_average_rounds) else {
+            return Ok(None);
+        };
+        let Some(validator) = self.validator.as_ref() else { return Ok(None) };
+        let versions = &self.round_versions;
+        let (first, last) = (versions[versions.len() - rounds], *versions.back().expect("a version per actor"));
+        let policy = Policy::from_actor(&self.config.agent, &mean, self.agent.update_count());
+        let v = validator.evaluate(&policy).context("validating the average policy")?;
+        write_checkpoint(&self.run_dir.join("average"), &self.checkpoint_state(Some(&mean))?, 1)?;
+        tracing::info!(
+            rounds,
+            first_round_updates = first,
+            last_round_updates = last,
+            coverage = format!("{:.1} %", 100.0 * v.coverage_mean),
+            worst = format!("{:.1} %", 100.0 * v.coverage_worst),
+            collisions = format!("{:.0} %", 100.0 * v.collision_rate),
+            metres = format!("{:.0}", v.metres_mean),
+            "average policy written"
+        );
+        Ok(Some(AverageSummary {
+            rounds: rounds as u32,
+            first_round_updates: first,
+            last_round_updates: last,
+            coverage_mean: v.coverage_mean,
+            coverage_worst: v.coverage_worst,
+            collision_rate: v.collision_rate,
+            metres_mean: v.metres_mean,
+            score: v.score,
+        }))
     }
 
     /// The learner's state; with `actor`, that actor's weights in place of the agent's.
@@ -239,6 +317,7 @@ impl Trainer {
             episodes: self.episodes,
             stop_reason,
             mean_return_last_window: self.window.mean_return(),
+            average: None,
         }
     }
 
@@ -354,7 +433,8 @@ impl Trainer {
         match outcome {
             Ok(reason) => {
                 let path = checkpoint?;
-                let summary = self.summary(reason);
+                let average = self.write_average()?;
+                let summary = LearnerSummary { average, ..self.summary(reason) };
                 write_summary(&self.run_dir, &summary)?;
                 tracing::info!(
                     stop_reason = reason.as_str(),

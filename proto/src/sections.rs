@@ -330,6 +330,11 @@ pub struct LearnerSection {
     /// before there are that many): averaging over the end of training takes out the swing
     /// from round to round. 1 = the round's own actor, count.
     pub validate_average_rounds: u32,
+    /// At the end of a run with validation: the mean of the actor's weights at the newest this
+    /// many validation rounds (fewer if there were fewer) is scored once more and written to
+    /// `<run-dir>/average/`, the policy `eval run --run` then evaluates. 1 = off (eval takes
+    /// `best/`), count.
+    pub final_average_rounds: u32,
     /// Period of the one-line progress log, seconds.
     pub progress_period_s: f64,
     /// Longest wait for replay (connect or a batch) before the learner gives up, seconds.
@@ -356,6 +361,7 @@ impl Default for LearnerSection {
             validate_metre_cost: 0.0,
             validate_rounds_kept: 0,
             validate_average_rounds: 1,
+            final_average_rounds: 1,
             progress_period_s: 5.0,
             replay_timeout_s: 120.0,
             metrics_address: String::new(),
@@ -393,6 +399,7 @@ impl LearnerSection {
         }
         range_u64("learner.validate_rounds_kept", self.validate_rounds_kept as u64, 0, 10_000)?;
         range_u64("learner.validate_average_rounds", self.validate_average_rounds as u64, 1, 100)?;
+        range_u64("learner.final_average_rounds", self.final_average_rounds as u64, 1, 100)?;
         if !(self.wall_time_max_s.is_finite() && (0.0..=1.0e7).contains(&self.wall_time_max_s)) {
             return Err(SectionError {
                 field: "learner.wall_time_max_s".into(),
@@ -409,6 +416,12 @@ impl LearnerSection {
             return Err(SectionError {
                 field: "learner.learning_rate_final_scale".into(),
                 message: "below 1 needs learner.wall_time_max_s > 0 (the schedule ends there)".into(),
+            });
+        }
+        if self.final_average_rounds > 1 && self.validate_episodes == 0 {
+            return Err(SectionError {
+                field: "learner.final_average_rounds".into(),
+                message: "above 1 needs learner.validate_episodes > 0 (it averages validation rounds)".into(),
             });
         }
         range_f64("learner.progress_period_s", self.progress_period_s, 0.05, 3600.0)?;

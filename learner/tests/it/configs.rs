@@ -68,6 +68,10 @@ fn bounds_are_checked_with_the_field_and_range() {
     let schedule = ["learner.learning_rate_final_scale=0.1", "learner.wall_time_max_s=0"];
     check("", &schedule, &["learner.learning_rate_final_scale", "needs learner.wall_time_max_s"]);
     check("", &["learner.learning_rate_final_scale=0.1", "learner.wall_time_max_s=60"], &[]);
+    check("", &["learner.final_average_rounds=101"], &["learner.final_average_rounds", "[1, 100]"]);
+    let average = ["learner.final_average_rounds=2", "learner.validate_episodes=0"];
+    check("", &average, &["learner.final_average_rounds", "needs learner.validate_episodes"]);
+    check("", &["learner.final_average_rounds=2", "learner.validate_episodes=4"], &[]);
 }
 
 #[test]

@@ -182,6 +182,8 @@ async fn the_wall_time_stops_a_run_and_validation_keeps_the_best_policy() {
     assert_eq!(summary.stop_reason, StopReason::WallTime);
     assert!(started.elapsed().as_secs_f64() >= 3.5);
     assert_eq!(read_summary(run_dir.path())["stop_reason"], "wall_time");
+    assert!(read_summary(run_dir.path())["average"].is_null(), "learner.final_average_rounds is 1");
+    assert!(!run_dir.path().join("average").exists());
     let log = std::fs::read_to_string(run_dir.path().join("validation.csv")).unwrap();
     let rows: Vec<&str> = log.lines().skip(1).collect();
     assert!(rows.len() >= 2, "{log}");
@@ -210,4 +212,54 @@ async fn the_wall_time_stops_a_run_and_validation_keeps_the_best_policy() {
         let checkpoint = learner::checkpoint::read_checkpoint(&path).unwrap();
         ddpg::Agent::from_checkpoint_bytes(&config.agent, &config.noise, &checkpoint.agent).unwrap();
     }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_average_policy_is_the_mean_of_the_newest_rounds() {
+    use ddpg::burn::module::Module;
+    let run_dir = tempfile::tempdir().unwrap();
+    let (replay, controls) = fake_replay::start(4).await;
+    controls.gate.send_replace(true);
+    let config = config(
+        replay,
+        &[
+            "learner.wall_time_max_s=3.5",
+            "learner.validate_episodes=2",
+            "learner.validate_every_s=1.0",
+            "learner.validate_rounds_kept=2",
+            "learner.final_average_rounds=2",
+            "episode.max_steps=20",
+        ],
+    );
+    let summary = learner::run(config.clone(), run_dir.path(), false, StopHandle::new()).await.unwrap();
+    let average = summary.average.clone().expect("validation rounds were done");
+    assert_eq!(average.rounds, 2);
+    assert!((0.0..=1.0).contains(&average.coverage_mean) && average.metres_mean > 0.0, "{average:?}");
+    let json = read_summary(run_dir.path());
+    assert_eq!(json["average"]["rounds"], 2);
+    assert_eq!(json["average"]["last_round_updates"], average.last_round_updates);
+    // rounds/ holds the round actors (validate_average_rounds is 1); average/ exactly one
+    // checkpoint, tagged with the final update count.
+    let rounds = list_checkpoints(&run_dir.path().join("rounds")).unwrap();
+    assert_eq!(rounds.len(), 2);
+    assert_eq!((average.first_round_updates, average.last_round_updates), (rounds[0].0, rounds[1].0));
+    let kept = list_checkpoints(&run_dir.path().join("average")).unwrap();
+    assert_eq!(kept.len(), 1);
+    assert_eq!(kept[0].0, summary.updates);
+    let load = |path: &Path| {
+        let checkpoint = learner::checkpoint::read_checkpoint(path).unwrap();
+        ddpg::Agent::from_checkpoint_bytes(&config.agent, &config.noise, &checkpoint.agent).unwrap()
+    };
+    let actors: Vec<_> = rounds.iter().map(|(_, path)| load(path).actor().valid()).collect();
+    let expected = Policy::from_actor(&config.agent, &ddpg::average_modules(&actors).unwrap(), 0);
+    let (obs_dim, n) = (config.agent.obs_dim, 3);
+    let obs: Vec<f32> = (0..obs_dim * n).map(|i| (i % 5) as f32 / 5.0).collect();
+    let act = |mut policy: Policy| {
+        let mut out = vec![0.0; n * config.agent.action_dim];
+        policy.act(&obs, n, &mut out);
+        out
+    };
+    let got = act(load(&kept[0].1).policy());
+    assert_eq!(got, act(expected), "average/ holds the mean of the two round actors");
+    assert_ne!(got, act(load(&rounds[1].1).policy()), "and not the newest round's own");
 }
