@@ -75,9 +75,10 @@ pub struct LearnerSummary {
 pub struct AverageSummary {
     /// Validation rounds averaged.
     pub rounds: u32,
-    /// Updates at the oldest and the newest of them.
+    /// Updates at the oldest round averaged.
     pub first_round_updates: u64,
-    /// (The checkpoint itself is tagged with the learner's final update count, as its critic.)
+    /// Updates at the newest round averaged (the checkpoint is tagged with the learner's final
+    /// update count, that of its critic).
     pub last_round_updates: u64,
     /// Mean coverage on the validation episodes, 0..1.
     pub coverage_mean: f64,
@@ -123,11 +124,9 @@ pub struct Trainer {
     metrics: LearnerMetrics,
     started: Instant,
     validator: Option<crate::validate::Validator>,
-    /// The actor at the newest validation rounds, as many as the larger of
+    /// The update count and the actor at the newest validation rounds, as many as the larger of
     /// `learner.validate_average_rounds` and `learner.final_average_rounds` (empty when both are 1).
-    round_actors: VecDeque<Actor>,
-    /// The update count at which each actor in `round_actors` was taken.
-    round_versions: VecDeque<u64>,
+    round_actors: VecDeque<(u64, Actor)>,
 }
 
 impl Trainer {
@@ -162,7 +161,6 @@ impl Trainer {
             started: Instant::now(),
             validator: None,
             round_actors: VecDeque::new(),
-            round_versions: VecDeque::new(),
         };
         trainer.report(false);
         trainer
@@ -182,18 +180,16 @@ impl Trainer {
         let learner = &self.config.learner;
         let keep = learner.validate_average_rounds.max(learner.final_average_rounds) as usize;
         if keep > 1 {
-            self.round_actors.push_back(self.agent.actor().valid());
-            self.round_versions.push_back(self.agent.update_count());
+            self.round_actors.push_back((self.agent.update_count(), self.agent.actor().valid()));
             while self.round_actors.len() > keep {
                 self.round_actors.pop_front();
-                self.round_versions.pop_front();
             }
         }
         // The policy scored: the round's own actor, or with validate_average_rounds = N > 1 the
         // mean of the actor over the newest N rounds.
         let (policy, checkpoint) = match self.mean_of_newest(self.config.learner.validate_average_rounds) {
             None => (self.agent.policy(), self.checkpoint_state(None)?),
-            Some((mean, _)) => {
+            Some((mean, _, _)) => {
                 let policy = Policy::from_actor(&self.config.agent, &mean, self.agent.update_count());
                 (policy, self.checkpoint_state(Some(&mean))?)
             }
@@ -213,26 +209,25 @@ impl Trainer {
         Ok(())
     }
 
-    /// The mean actor over the newest `rounds` kept round actors and how many it averages;
-    /// `None` with `rounds` 1 or none kept.
-    fn mean_of_newest(&mut self, rounds: u32) -> Option<(Actor, usize)> {
+    /// The mean actor over the newest `rounds` kept round actors, how many it averages and the
+    /// update counts of the oldest and the newest of them; `None` with `rounds` 1 or none kept.
+    fn mean_of_newest(&self, rounds: u32) -> Option<(Actor, usize, [u64; 2])> {
         if rounds <= 1 || self.round_actors.is_empty() {
             return None;
         }
-        let actors = self.round_actors.make_contiguous();
-        let newest = &actors[actors.len().saturating_sub(rounds as usize)..];
-        Some((average_modules(newest)?, newest.len()))
+        let skip = self.round_actors.len().saturating_sub(rounds as usize);
+        let newest: Vec<&(u64, Actor)> = self.round_actors.iter().skip(skip).collect();
+        let actors: Vec<Actor> = newest.iter().map(|(_, actor)| actor.clone()).collect();
+        Some((average_modules(&actors)?, actors.len(), [newest[0].0, newest[newest.len() - 1].0]))
     }
 
     /// With `learner.final_average_rounds` > 1 and validation rounds done: scores the mean actor
     /// over the newest rounds and writes it to `<run-dir>/average/` (only that one).
     fn write_average(&mut self) -> anyhow::Result<Option<AverageSummary>> {
-        let Some((mean, rounds)) = self.mean_of_newest(self.config.learner.final_average_rounds) else {
+        let Some((mean, rounds, [first, last])) = self.mean_of_newest(self.config.learner.final_average_rounds) else {
             return Ok(None);
         };
         let Some(validator) = self.validator.as_ref() else { return Ok(None) };
-        let versions = &self.round_versions;
-        let (first, last) = (versions[versions.len() - rounds], *versions.back().expect("a version per actor"));
         let policy = Policy::from_actor(&self.config.agent, &mean, self.agent.update_count());
         let v = validator.evaluate(&policy).context("validating the average policy")?;
         write_checkpoint(&self.run_dir.join("average"), &self.checkpoint_state(Some(&mean))?, 1)?;
@@ -433,9 +428,13 @@ impl Trainer {
         match outcome {
             Ok(reason) => {
                 let path = checkpoint?;
-                let average = self.write_average()?;
-                let summary = LearnerSummary { average, ..self.summary(reason) };
+                // A failed average still leaves the summary (with `average` null) and the final
+                // checkpoint; the run then ends with the error.
+                let average = self.write_average();
+                let summary =
+                    LearnerSummary { average: average.as_ref().ok().cloned().flatten(), ..self.summary(reason) };
                 write_summary(&self.run_dir, &summary)?;
+                average.context("writing <run-dir>/average/")?;
                 tracing::info!(
                     stop_reason = reason.as_str(),
                     updates = summary.updates,
