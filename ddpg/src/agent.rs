@@ -461,11 +461,11 @@ pub fn clip_gradients_per_parameter<M: Module, const N: usize>(
 
 /// The mean of `modules`' parameters, for modules sharing parameter ids (one network at several
 /// points of its training, as [`Agent::actor`]`().valid()` snapshots are): a running mean built
-/// with [`soft_update`]. `None` for an empty slice.
-pub fn average_modules<M: Module + Clone>(modules: &[M]) -> Option<M> {
-    let (first, rest) = modules.split_first()?;
-    let mut mean = first.clone();
-    for (i, module) in rest.iter().enumerate() {
+/// with [`soft_update`]. `None` when there are none.
+pub fn average_modules<'a, M: Module + Clone + 'a>(modules: impl IntoIterator<Item = &'a M>) -> Option<M> {
+    let mut modules = modules.into_iter();
+    let mut mean = modules.next()?.clone();
+    for (i, module) in modules.enumerate() {
         // After k + 1 modules: mean_k+1 = m / (k + 1) + mean_k * k / (k + 1).
         mean = soft_update(mean, module, 1.0 / (i as f32 + 2.0));
     }

@@ -70,7 +70,7 @@ pub struct LearnerSummary {
 }
 
 /// The end-of-run mean policy of `learner-summary.json`: how many rounds' actors it averages and
-/// its validation numbers (the columns of `validation.csv`).
+/// its validation numbers (the columns of `validation.csv`, flattened into this object).
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct AverageSummary {
     /// Validation rounds averaged.
@@ -80,16 +80,9 @@ pub struct AverageSummary {
     /// Updates at the newest round averaged (the checkpoint is tagged with the learner's final
     /// update count, that of its critic).
     pub last_round_updates: u64,
-    /// Mean coverage on the validation episodes, 0..1.
-    pub coverage_mean: f64,
-    /// Worst coverage, 0..1.
-    pub coverage_worst: f64,
-    /// Share of episodes with a collision, 0..1.
-    pub collision_rate: f64,
-    /// Mean metres driven.
-    pub metres_mean: f64,
-    /// The validation score.
-    pub score: f64,
+    /// Its validation round.
+    #[serde(flatten)]
+    pub validation: crate::validate::Validation,
 }
 
 /// The paper's stop rules, in order: the episode budget, the moving mean return (only over a
@@ -216,9 +209,11 @@ impl Trainer {
             return None;
         }
         let skip = self.round_actors.len().saturating_sub(rounds as usize);
-        let newest: Vec<&(u64, Actor)> = self.round_actors.iter().skip(skip).collect();
-        let actors: Vec<Actor> = newest.iter().map(|(_, actor)| actor.clone()).collect();
-        Some((average_modules(&actors)?, actors.len(), [newest[0].0, newest[newest.len() - 1].0]))
+        let newest = self.round_actors.range(skip..);
+        let mean = average_modules(newest.clone().map(|(_, actor)| actor))?;
+        let first = self.round_actors[skip].0;
+        let last = self.round_actors.back().map_or(first, |r| r.0);
+        Some((mean, newest.len(), [first, last]))
     }
 
     /// With `learner.final_average_rounds` > 1 and validation rounds done: scores the mean actor
@@ -245,11 +240,7 @@ impl Trainer {
             rounds: rounds as u32,
             first_round_updates: first,
             last_round_updates: last,
-            coverage_mean: v.coverage_mean,
-            coverage_worst: v.coverage_worst,
-            collision_rate: v.collision_rate,
-            metres_mean: v.metres_mean,
-            score: v.score,
+            validation: v,
         }))
     }
 

@@ -87,7 +87,7 @@ impl Explorer for PolicyController {
 }
 
 /// One validation round's numbers.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
 pub struct Validation {
     /// Mean final coverage, 0..1.
     pub coverage_mean: f64,

@@ -75,7 +75,7 @@ fn averaged_actors_hold_the_mean_weights_and_checkpoint_as_the_actor() {
         }
     }
     assert!(differs, "training moved the weights, so the mean is not any one snapshot");
-    assert!(ddpg::average_modules::<ddpg::Actor>(&[]).is_none());
+    assert!(ddpg::average_modules(std::iter::empty::<&ddpg::Actor>()).is_none());
     // A checkpoint with the mean actor loads back with it, and the rest of the agent's state.
     let bytes = agent.checkpoint_bytes_with_actor(&mean).unwrap();
     let loaded = Agent::from_checkpoint_bytes(&config, &NoiseConfig::default(), &bytes).unwrap();

@@ -34,6 +34,34 @@ fn episode_rows(run_dir: &Path) -> Vec<String> {
     lines.collect()
 }
 
+/// A 3.5 s run against the fake replay with validation every second on 2 small rooms (the tiny
+/// config's 4-beam robot, 20 steps), 2 rounds kept in rounds/, and `overrides` on top.
+async fn validated_run(overrides: &[&str]) -> (tempfile::TempDir, LearnerConfig, learner::LearnerSummary) {
+    let run_dir = tempfile::tempdir().unwrap();
+    let (replay, controls) = fake_replay::start(4).await;
+    controls.gate.send_replace(true);
+    let mut all = vec![
+        "learner.wall_time_max_s=3.5",
+        "learner.validate_episodes=2",
+        "learner.validate_every_s=1.0",
+        "learner.validate_rounds_kept=2",
+        "episode.max_steps=20",
+    ];
+    all.extend_from_slice(overrides);
+    let config = config(replay, &all);
+    let started = std::time::Instant::now();
+    let summary = learner::run(config.clone(), run_dir.path(), false, StopHandle::new()).await.unwrap();
+    assert_eq!(summary.stop_reason, StopReason::WallTime);
+    assert!(started.elapsed().as_secs_f64() >= 3.5);
+    (run_dir, config, summary)
+}
+
+/// The agent in a checkpoint file of a run with `config`.
+fn load_agent(config: &LearnerConfig, path: &Path) -> ddpg::Agent {
+    let checkpoint = learner::checkpoint::read_checkpoint(path).unwrap();
+    ddpg::Agent::from_checkpoint_bytes(&config.agent, &config.noise, &checkpoint.agent).unwrap()
+}
+
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_run_broadcasts_weights_stops_on_the_episode_budget_and_resumes() {
     let run_dir = tempfile::tempdir().unwrap();
@@ -160,27 +188,9 @@ async fn the_update_bound_stops_a_run() {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn the_wall_time_stops_a_run_and_validation_keeps_the_best_policy() {
-    let run_dir = tempfile::tempdir().unwrap();
-    let (replay, controls) = fake_replay::start(4).await;
-    controls.gate.send_replace(true);
-    // Validation every second on 2 small rooms (the tiny config's 4-beam robot, 20 steps), of the
-    // mean actor over the newest 2 rounds.
-    let config = config(
-        replay,
-        &[
-            "learner.wall_time_max_s=3.5",
-            "learner.validate_episodes=2",
-            "learner.validate_every_s=1.0",
-            "learner.validate_metre_cost=0.01",
-            "learner.validate_rounds_kept=2",
-            "learner.validate_average_rounds=2",
-            "episode.max_steps=20",
-        ],
-    );
-    let started = std::time::Instant::now();
-    let summary = learner::run(config.clone(), run_dir.path(), false, StopHandle::new()).await.unwrap();
-    assert_eq!(summary.stop_reason, StopReason::WallTime);
-    assert!(started.elapsed().as_secs_f64() >= 3.5);
+    // Each round scores the mean actor over the newest 2 rounds.
+    let (run_dir, config, _) =
+        validated_run(&["learner.validate_metre_cost=0.01", "learner.validate_average_rounds=2"]).await;
     assert_eq!(read_summary(run_dir.path())["stop_reason"], "wall_time");
     assert!(read_summary(run_dir.path())["average"].is_null(), "learner.final_average_rounds is 1");
     assert!(!run_dir.path().join("average").exists());
@@ -201,42 +211,28 @@ async fn the_wall_time_stops_a_run_and_validation_keeps_the_best_policy() {
     let best_updates: Vec<u64> =
         rows.iter().filter(|r| r.ends_with(",1")).map(|r| r.split(',').next().unwrap().parse().unwrap()).collect();
     assert_eq!(best[0].0, *best_updates.last().unwrap());
-    let checkpoint = learner::checkpoint::read_checkpoint(&best[0].1).unwrap();
-    ddpg::Agent::from_checkpoint_bytes(&config.agent, &config.noise, &checkpoint.agent).unwrap();
+    load_agent(&config, &best[0].1);
     // rounds/ holds the newest 2 rounds' policies, whichever was best.
     let round_updates: Vec<u64> = rows.iter().map(|r| r.split(',').next().unwrap().parse().unwrap()).collect();
     let rounds: Vec<u64> = list_checkpoints(&run_dir.path().join("rounds")).unwrap().into_iter().map(|c| c.0).collect();
     assert_eq!(rounds, round_updates[round_updates.len() - 2..].to_vec(), "{log}");
     // From the second round on the policy scored is a mean of two actors: it loads like any.
     for (_, path) in list_checkpoints(&run_dir.path().join("rounds")).unwrap() {
-        let checkpoint = learner::checkpoint::read_checkpoint(&path).unwrap();
-        ddpg::Agent::from_checkpoint_bytes(&config.agent, &config.noise, &checkpoint.agent).unwrap();
+        load_agent(&config, &path);
     }
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn the_average_policy_is_the_mean_of_the_newest_rounds() {
     use ddpg::burn::module::Module;
-    let run_dir = tempfile::tempdir().unwrap();
-    let (replay, controls) = fake_replay::start(4).await;
-    controls.gate.send_replace(true);
-    let config = config(
-        replay,
-        &[
-            "learner.wall_time_max_s=3.5",
-            "learner.validate_episodes=2",
-            "learner.validate_every_s=1.0",
-            "learner.validate_rounds_kept=2",
-            "learner.final_average_rounds=2",
-            "episode.max_steps=20",
-        ],
-    );
-    let summary = learner::run(config.clone(), run_dir.path(), false, StopHandle::new()).await.unwrap();
+    let (run_dir, config, summary) = validated_run(&["learner.final_average_rounds=2"]).await;
     let average = summary.average.clone().expect("validation rounds were done");
     assert_eq!(average.rounds, 2);
-    assert!((0.0..=1.0).contains(&average.coverage_mean) && average.metres_mean > 0.0, "{average:?}");
+    let v = average.validation;
+    assert!((0.0..=1.0).contains(&v.coverage_mean) && v.metres_mean > 0.0, "{average:?}");
     let json = read_summary(run_dir.path());
     assert_eq!(json["average"]["rounds"], 2);
+    assert_eq!(json["average"]["metres_mean"], v.metres_mean, "the validation's numbers, flattened");
     assert_eq!(json["average"]["last_round_updates"], average.last_round_updates);
     // rounds/ holds the round actors (validate_average_rounds is 1); average/ exactly one
     // checkpoint, tagged with the final update count.
@@ -246,10 +242,7 @@ async fn the_average_policy_is_the_mean_of_the_newest_rounds() {
     let kept = list_checkpoints(&run_dir.path().join("average")).unwrap();
     assert_eq!(kept.len(), 1);
     assert_eq!(kept[0].0, summary.updates);
-    let load = |path: &Path| {
-        let checkpoint = learner::checkpoint::read_checkpoint(path).unwrap();
-        ddpg::Agent::from_checkpoint_bytes(&config.agent, &config.noise, &checkpoint.agent).unwrap()
-    };
+    let load = |path: &Path| load_agent(&config, path);
     let actors: Vec<_> = rounds.iter().map(|(_, path)| load(path).actor().valid()).collect();
     let expected = Policy::from_actor(&config.agent, &ddpg::average_modules(&actors).unwrap(), 0);
     let (obs_dim, n) = (config.agent.obs_dim, 3);
