@@ -1,6 +1,8 @@
 #!/usr/bin/env bash
 # deploy/local.sh: train on one host. Starts the replay server, the learner and N actors
-# (N = actors_per_core x cores, or --actors), prints where logs and checkpoints go, and waits.
+# (N = actors_per_core x cores, or --actors; actors_per_core from --actors-per-core, else a
+# --set actor.actors_per_core=X, else the config file), prints where logs and checkpoints go,
+# and waits.
 # The learner's finish or Ctrl-C stops everything in order (actors, learner, replay), leaving no
 # process and no iceoryx2 shared memory behind. A failed start stops the rest and exits non-zero
 # with that process's error.
@@ -53,7 +55,7 @@ while [ $# -gt 0 ]; do
     --prometheus) prometheus=1; shift ;;
     --prometheus-port) prometheus_port=${2:?--prometheus-port needs a port}; shift 2 ;;
     --scrape-interval) scrape_interval=${2:?--scrape-interval needs a duration such as 1s}; shift 2 ;;
-    -h|--help) sed -n '2,22p' "$0"; exit 0 ;;
+    -h|--help) sed -n '2,24p' "$0"; exit 0 ;;
     *) die "unknown argument: $1 (see --help)" ;;
   esac
 done
@@ -79,9 +81,19 @@ done
 cores=$(nproc)
 if [ -z "$actors" ]; then
   if [ -z "$actors_per_core" ]; then
+    # A --set of it wins over the file (the last one, as the processes read them).
+    for s in ${sets[@]+"${sets[@]}"}; do
+      case "$s" in actor.actors_per_core=*) actors_per_core=${s#actor.actors_per_core=} ;; esac
+    done
+  fi
+  if [ -z "$actors_per_core" ]; then
     actors_per_core=$(awk '/^\[actor\]/{s=1;next} /^\[/{s=0} s && /^actors_per_core[ \t]*=/{gsub(/[^0-9.]/,"",$0); print; exit}' "$config")
     actors_per_core=${actors_per_core:-0.5}
   fi
+  case "$actors_per_core" in
+    ''|.|*[!0-9.]*|*.*.*) die "actors_per_core must be a positive number, got '$actors_per_core'" ;;
+  esac
+  awk -v a="$actors_per_core" 'BEGIN{exit !(a > 0)}' || die "actors_per_core must be a positive number, got '$actors_per_core'"
   actors=$(awk -v a="$actors_per_core" -v c="$cores" 'BEGIN{n=int(a*c+0.5); if(n<1)n=1; print n}')
 fi
 case "$actors" in ''|*[!0-9]*) die "--actors must be a positive integer, got '$actors'" ;; esac

@@ -83,6 +83,26 @@ fn a_bad_config_fails_the_start_with_the_processes_error() {
 }
 
 #[test]
+fn local_sh_takes_the_actor_count_from_a_set_and_checks_it() {
+    // `--set actor.actors_per_core=` wins over the file; a bad value stops local.sh before any
+    // process starts (the bad replay capacity would fail the start if the --set were ignored).
+    let dir = run_dir("actors-per-core-set");
+    let output = std::process::Command::new("bash")
+        .arg(root().join("deploy/local.sh"))
+        .env("LOCAL_SH_BIN_DIR", binaries())
+        .args(["--run-dir", dir.to_str().unwrap(), "--no-metrics"])
+        .args(["--set", "actor.actors_per_core=2", "--set", "actor.actors_per_core=many"])
+        .args(["--set", "replay.capacity=5"])
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&output.stderr);
+    assert_eq!(output.status.code(), Some(2), "{stderr}");
+    assert!(stderr.contains("actors_per_core must be a positive number, got 'many'"), "{stderr}");
+    assert!(!dir.join("logs").exists(), "nothing started");
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+#[test]
 fn an_actor_refuses_weights_of_another_shape_and_keeps_acting() {
     let _machine = shared();
     let dir = run_dir("wrong-shape");
