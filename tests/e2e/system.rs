@@ -110,12 +110,12 @@ fn an_actor_refuses_weights_of_another_shape_and_keeps_acting() {
     let (replay_port, learner_port) = (free_port(), free_port());
     let mut sets = tiny_sets(replay_port, learner_port);
     sets.push("learner.episode_budget=100000000".into());
-    let _replay = Process::start("replay", "replay", &dir, &prefix, &sets, &[]);
+    let mut replay = Process::start("replay", "replay", &dir, &prefix, &sets, &[]);
     wait_for(60, "replay to answer", || replay_stats(replay_port));
     // The learner trains 40-unit networks; the actor expects the paper's 50.
     let mut learner_sets = sets.clone();
     learner_sets.push("agent.actor_hidden_sizes=[40, 40]".into());
-    let _learner = Process::start("learner", "learner", &dir, &prefix, &learner_sets, &[]);
+    let mut learner = Process::start("learner", "learner", &dir, &prefix, &learner_sets, &[]);
     let mut actor = Process::start("actor-0", "actor", &dir, &prefix, &sets, &["--actor-id", "0"]);
     wait_for(120, "weights to be broadcast", || (learner_status(learner_port)?.weight_version > 0).then_some(()));
     let seen = wait_for(60, "the actor to go on publishing", || {
@@ -129,5 +129,9 @@ fn an_actor_refuses_weights_of_another_shape_and_keeps_acting() {
     assert!(summary["weights_received"].as_u64().unwrap() > 0, "{summary}");
     assert_eq!(summary["weights_received"], summary["weights_rejected"], "every frame refused: {summary}");
     assert_eq!(summary["policy_version"], 0, "{summary}");
+    // Stopped in local.sh's order, so each removes its shared memory (a failing test's guards
+    // kill -9 instead).
+    assert!(learner.terminate(), "the learner exits 0 on SIGTERM");
+    assert!(replay.terminate(), "replay exits 0 on SIGTERM");
     std::fs::remove_dir_all(&dir).ok();
 }
