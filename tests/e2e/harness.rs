@@ -150,7 +150,7 @@ pub fn pids_from(output: &str) -> Vec<u32> {
 /// Whether a process is alive.
 pub fn alive(pid: u32) -> bool {
     Path::new(&format!("/proc/{pid}")).exists()
-        && std::fs::read_to_string(format!("/proc/{pid}/stat")).map_or(false, |s| !s.contains(") Z "))
+        && std::fs::read_to_string(format!("/proc/{pid}/stat")).is_ok_and(|s| !s.contains(") Z "))
 }
 
 /// One process of a run started directly (not through local.sh), killed on drop.
