@@ -120,7 +120,7 @@ fn an_actor_refuses_weights_of_another_shape_and_keeps_acting() {
     wait_for(120, "weights to be broadcast", || (learner_status(learner_port)?.weight_version > 0).then_some(()));
     let seen = wait_for(60, "the actor to go on publishing", || {
         let s = replay_stats(replay_port)?;
-        let a = s.actors.iter().find(|a| a.actor_id == 0)?.clone();
+        let a = *s.actors.iter().find(|a| a.actor_id == 0)?;
         (a.transitions > 500).then_some(a)
     });
     assert_eq!(seen.max_policy_version, 0, "no transition may carry the refused weights' version");
