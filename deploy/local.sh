@@ -90,10 +90,8 @@ if [ -z "$actors" ]; then
     actors_per_core=$(awk '/^\[actor\]/{s=1;next} /^\[/{s=0} s && /^actors_per_core[ \t]*=/{gsub(/[^0-9.]/,"",$0); print; exit}' "$config")
     actors_per_core=${actors_per_core:-0.5}
   fi
-  case "$actors_per_core" in
-    ''|.|*[!0-9.]*|*.*.*) die "actors_per_core must be a positive number, got '$actors_per_core'" ;;
-  esac
-  awk -v a="$actors_per_core" 'BEGIN{exit !(a > 0)}' || die "actors_per_core must be a positive number, got '$actors_per_core'"
+  awk -v a="$actors_per_core" 'BEGIN{exit !(a ~ /^([0-9]+\.?[0-9]*|\.[0-9]+)$/ && a + 0 > 0)}' ||
+    die "actors_per_core must be a positive number, got '$actors_per_core'"
   actors=$(awk -v a="$actors_per_core" -v c="$cores" 'BEGIN{n=int(a*c+0.5); if(n<1)n=1; print n}')
 fi
 case "$actors" in ''|*[!0-9]*) die "--actors must be a positive integer, got '$actors'" ;; esac
