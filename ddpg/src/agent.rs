@@ -42,6 +42,13 @@ pub struct Minibatch {
     /// Whether s' ended the episode for good (collision, map explored): no bootstrap. A step-limit
     /// end (truncation) is `false`: it is bootstrapped.
     pub terminal: Vec<bool>,
+    /// Guide actions, `[len, action_dim]` in action units, or empty: with
+    /// [`AgentConfig::guide_weight`] above 0 the actor step adds a behaviour-cloning term pulling
+    /// mu(s) towards them (see [`Agent::update`]).
+    pub guide: Vec<f32>,
+    /// Per transition, 1 where `guide` holds a guide action and 0 where it does not (`[len]`, or
+    /// empty with `guide`).
+    pub guide_mask: Vec<f32>,
 }
 
 impl Minibatch {
@@ -53,6 +60,8 @@ impl Minibatch {
             reward: Vec::with_capacity(capacity),
             next_obs: Vec::with_capacity(capacity * obs_dim),
             terminal: Vec::with_capacity(capacity),
+            guide: Vec::new(),
+            guide_mask: Vec::new(),
         }
     }
 
@@ -73,6 +82,8 @@ impl Minibatch {
         self.reward.clear();
         self.next_obs.clear();
         self.terminal.clear();
+        self.guide.clear();
+        self.guide_mask.clear();
     }
 
     /// Append one transition.
@@ -91,6 +102,10 @@ impl Minibatch {
         assert_eq!(self.action.len(), len * action_dim, "action must be [len, action_dim]");
         assert_eq!(self.next_obs.len(), len * obs_dim, "next_obs must be [len, obs_dim]");
         assert_eq!(self.terminal.len(), len, "terminal must be [len]");
+        if !(self.guide.is_empty() && self.guide_mask.is_empty()) {
+            assert_eq!(self.guide.len(), len * action_dim, "guide must be empty or [len, action_dim]");
+            assert_eq!(self.guide_mask.len(), len, "guide_mask must be [len] with a guide");
+        }
     }
 }
 
@@ -110,6 +125,9 @@ pub struct CriticStepReport {
 pub struct ActorStepReport {
     /// Eq. 5 loss, `-mean Q(s, mu(s))` before the step.
     pub loss: f32,
+    /// The behaviour-cloning term before the step: mean over guided transitions of
+    /// `sum ((mu(s) - guide) / half range)^2`; 0 without a guide.
+    pub guide_loss: f32,
     /// L2 norm over all actor gradients before clipping and L2 regularisation.
     pub gradient_norm: f32,
 }
@@ -121,6 +139,8 @@ pub struct UpdateReport {
     pub critic_loss: f32,
     /// Eq. 5 actor loss before the step (= -mean Q(s, mu(s))).
     pub actor_loss: f32,
+    /// The behaviour-cloning term before the step (see [`ActorStepReport::guide_loss`]).
+    pub guide_loss: f32,
     /// Mean Q(s, a) of the minibatch's own actions before the critic step.
     pub mean_q: f32,
     /// Global L2 norm of the critic gradient before clipping.
@@ -309,7 +329,37 @@ impl Agent {
             reward: self.plain_tensor(&batch.reward, len, 1),
             next_obs: self.plain_tensor(&batch.next_obs, len, self.config.obs_dim),
             discount: self.plain_tensor(&discount, len, 1),
+            guide: self.guide_tensors(batch),
         }
+    }
+
+    /// The behaviour-cloning weight of the next update: `guide_weight`, falling linearly to 0
+    /// over `guide_decay_updates` when that is above 0.
+    pub fn guide_weight(&self) -> f32 {
+        let decay = self.config.guide_decay_updates;
+        if decay == 0 {
+            return self.config.guide_weight;
+        }
+        let left = 1.0 - (self.update_count as f64 / decay as f64).min(1.0);
+        self.config.guide_weight * left as f32
+    }
+
+    /// The guide, its mask and the number of guided transitions, when the behaviour-cloning term
+    /// is on and `batch` has at least one guided transition.
+    fn guide_tensors(&self, batch: &Minibatch) -> Option<(Tensor<2>, Tensor<2>, usize)> {
+        if self.guide_weight() <= 0.0 || batch.guide.is_empty() {
+            return None;
+        }
+        let guided = batch.guide_mask.iter().filter(|&&m| m > 0.0).count();
+        if guided == 0 {
+            return None;
+        }
+        let len = batch.len();
+        Some((
+            self.plain_tensor(&batch.guide, len, self.config.action_dim),
+            self.plain_tensor(&batch.guide_mask, len, 1),
+            guided,
+        ))
     }
 
     /// Eq. 4: `y = r + gamma * (1 - terminal) * Q'(s', mu'(s'))`, `[len, 1]` on the plain device.
@@ -330,6 +380,7 @@ impl Agent {
         UpdateReport {
             critic_loss: critic.loss,
             actor_loss: actor.loss,
+            guide_loss: actor.guide_loss,
             mean_q: critic.mean_q,
             critic_gradient_norm: critic.gradient_norm,
             actor_gradient_norm: actor.gradient_norm,
@@ -370,16 +421,34 @@ impl Agent {
     fn actor_step_on(&mut self, batch: &BatchTensors) -> ActorStepReport {
         let frozen_critic = self.critic.valid(); // plain copy: a constant for autodiff
         let policy_action = self.actor.forward(batch.obs.clone()); // mu(s)
-        let policy_q = frozen_critic.forward(batch.obs.clone(), policy_action); // Q(s, mu(s))
-        let loss = policy_q.mean().neg(); // Eq. 5: ascend 1/N sum Q(s, mu(s))
+        let policy_q = frozen_critic.forward(batch.obs.clone(), policy_action.clone()); // Q(s, mu(s))
+        let q_loss = policy_q.clone().mean().neg(); // Eq. 5: ascend 1/N sum Q(s, mu(s))
+        let Some((guide, mask, guided)) = batch.guide.as_ref() else {
+            let mut all_gradients = q_loss.backward();
+            let mut gradients = GradientsParams::from_module(&mut all_gradients, &self.actor);
+            let threshold = self.config.gradient_threshold;
+            let ([loss], gradient_norm) =
+                clip_gradients_per_parameter(&self.actor, &mut gradients, threshold, [q_loss.inner()]);
+            let lr = self.config.actor_learning_rate * self.learning_rate_scale;
+            self.actor = self.actor_optimizer.step(lr, self.actor.clone(), gradients); // Adam + L2
+            return ActorStepReport { loss, guide_loss: 0.0, gradient_norm };
+        };
+        // Beyond the paper (TD3+BC's form): -mean Q / mean |Q| + weight * the behaviour-cloning
+        // term, with mean |Q| a constant, so the weight does not depend on the reward's scale.
+        let q_scale = policy_q.abs().mean().detach().clamp_min(1e-6);
+        let half_range: Vec<f32> = self.action_bounds.iter().map(|(low, high)| 0.5 * (high - low)).collect();
+        let half_range = self.plain_tensor(&half_range, 1, self.config.action_dim);
+        let error = (policy_action - guide.clone()) / half_range;
+        let guide_loss = (error.square().sum_dim(1) * mask.clone()).sum() / *guided as f32;
+        let loss = q_loss.clone() / q_scale + guide_loss.clone() * self.guide_weight();
         let mut all_gradients = loss.backward();
         let mut gradients = GradientsParams::from_module(&mut all_gradients, &self.actor);
         let threshold = self.config.gradient_threshold;
-        let ([loss], gradient_norm) =
-            clip_gradients_per_parameter(&self.actor, &mut gradients, threshold, [loss.inner()]);
+        let ([loss, guide_loss], gradient_norm) =
+            clip_gradients_per_parameter(&self.actor, &mut gradients, threshold, [q_loss.inner(), guide_loss.inner()]);
         let lr = self.config.actor_learning_rate * self.learning_rate_scale;
         self.actor = self.actor_optimizer.step(lr, self.actor.clone(), gradients); // Adam + L2
-        ActorStepReport { loss, gradient_norm }
+        ActorStepReport { loss, guide_loss, gradient_norm }
     }
 
     /// Eq. 1-2: `theta' <- tau theta + (1 - tau) theta'` for the actor and the critic.
@@ -400,6 +469,9 @@ struct BatchTensors {
     next_obs: Tensor<2>,
     /// `gamma * (1 - terminal)` per transition, `[len, 1]`.
     discount: Tensor<2>,
+    /// Guide actions `[len, action_dim]`, mask `[len, 1]` and the count of guided rows, when the
+    /// behaviour-cloning term is on.
+    guide: Option<(Tensor<2>, Tensor<2>, usize)>,
 }
 
 /// Read a tensor's values as f32.

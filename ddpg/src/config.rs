@@ -79,6 +79,14 @@ pub struct AgentConfig {
     pub minibatch_size: usize,
     /// Seed of the network weight initialisation.
     pub seed: u64,
+    /// Weight of a behaviour-cloning term in the actor loss, unitless, in [0, 100]; 0 = off (the
+    /// paper). Above 0 the actor minimises `-mean Q / mean |Q| + guide_weight * mean sum ((mu(s) -
+    /// guide) / half range)^2` over the minibatch's guided transitions (TD3+BC's form), the
+    /// guide actions coming with the minibatch ([`crate::Minibatch::guide`]).
+    pub guide_weight: f32,
+    /// Updates over which `guide_weight` falls linearly to 0, after which the actor loss is the
+    /// paper's again; 0 = the weight stays.
+    pub guide_decay_updates: u64,
 }
 
 impl Default for AgentConfig {
@@ -100,6 +108,8 @@ impl Default for AgentConfig {
             tau: 0.001,
             minibatch_size: 100,
             seed: 0,
+            guide_weight: 0.0,
+            guide_decay_updates: 0,
         }
     }
 }
@@ -180,6 +190,12 @@ impl AgentConfig {
             "in [1, 1000000]",
             self.minibatch_size,
         )?;
+        check(
+            self.guide_weight.is_finite() && (0.0..=100.0).contains(&self.guide_weight),
+            "agent.guide_weight",
+            "in [0, 100]",
+            self.guide_weight,
+        )?;
         Ok(())
     }
 
@@ -215,7 +231,8 @@ impl AgentConfig {
     }
 
     /// A hash of the training settings beyond the network shapes (learning rates, L2, threshold,
-    /// epsilon, gamma, tau, minibatch size, seed).
+    /// epsilon, gamma, tau, minibatch size, seed, and the guide's weight and decay when the
+    /// weight is above 0, so checkpoints of runs without a guide keep their hash).
     pub fn training_config_hash(&self) -> u64 {
         let mut hasher = Fnv1a64::new();
         hasher.write_str("ddpg-training-v1");
@@ -229,6 +246,11 @@ impl AgentConfig {
         hasher.write_f32(self.tau);
         hasher.write_u64(self.minibatch_size as u64);
         hasher.write_u64(self.seed);
+        if self.guide_weight > 0.0 {
+            hasher.write_str("guide");
+            hasher.write_f32(self.guide_weight);
+            hasher.write_u64(self.guide_decay_updates);
+        }
         hasher.finish()
     }
 }

@@ -51,6 +51,9 @@ pub struct LearnerConfig {
     pub agent: AgentConfig,
     /// `[noise]` (part of the checkpoint's config hash).
     pub noise: NoiseConfig,
+    /// Reads guide actions for the behaviour-cloning term off the observations' frontier
+    /// features: `Some` when `agent.guide_weight` is above 0.
+    pub guide: Option<sim::explore::FeatureGuide>,
 }
 
 impl LearnerConfig {
@@ -84,7 +87,30 @@ impl LearnerConfig {
         let resolved_toml = run_file.to_toml();
         let sim = SimConfig::from_toml_str(&resolved_toml, &run_file.file, ALL_SECTIONS)?;
         check_agent_matches_sim(&agent, &sim, &run_file.file)?;
-        Ok(Self { file: run_file.file.clone(), resolved_toml, run, learner, replay, agent, noise })
+        let guide = if agent.guide_weight > 0.0 {
+            if agent.action_dim != 2 {
+                return Err(ConfigError {
+                    file: run_file.file.clone(),
+                    field: "agent.guide_weight".into(),
+                    message: format!(
+                        "is {}, but guide actions are (v, w): needs agent.action_dim = 2",
+                        agent.guide_weight
+                    ),
+                });
+            }
+            let guide = sim::explore::FeatureGuide::new(&sim).ok_or_else(|| ConfigError {
+                file: run_file.file.clone(),
+                field: "agent.guide_weight".into(),
+                message: format!(
+                    "is {}, but the guide actions come from the frontier features: set observation.frontier = true or agent.guide_weight = 0",
+                    agent.guide_weight
+                ),
+            })?;
+            Some(guide)
+        } else {
+            None
+        };
+        Ok(Self { file: run_file.file.clone(), resolved_toml, run, learner, replay, agent, noise, guide })
     }
 }
 

@@ -11,6 +11,8 @@ pub const UPDATES_TOTAL: &str = "explore_learner_updates_total";
 pub const CRITIC_LOSS: &str = "explore_learner_critic_loss";
 /// Eq. 5 actor loss of the newest update (= -mean Q(s, mu(s))).
 pub const ACTOR_LOSS: &str = "explore_learner_actor_loss";
+/// Behaviour-cloning term of the newest update (`agent.guide_weight` above 0 only).
+pub const GUIDE_LOSS: &str = "explore_learner_guide_loss";
 /// Mean Q(s, a) of the newest minibatch's own actions.
 pub const MEAN_Q: &str = "explore_learner_mean_q";
 /// Time of one update (critic and actor steps, soft update), seconds, histogram.
@@ -88,6 +90,7 @@ pub struct LearnerMetrics {
     pub(crate) updates: Counter,
     pub(crate) critic_loss: Gauge,
     pub(crate) actor_loss: Gauge,
+    pub(crate) guide_loss: Gauge,
     pub(crate) mean_q: Gauge,
     pub(crate) update_seconds: Histogram,
     pub(crate) minibatch_wait_seconds: Histogram,
@@ -105,6 +108,10 @@ impl LearnerMetrics {
         describe_counter!(UPDATES_TOTAL, "DDPG updates done by this learner process.");
         describe_gauge!(CRITIC_LOSS, "Critic loss (Eq. 3) of the newest update.");
         describe_gauge!(ACTOR_LOSS, "Actor loss (Eq. 5, -mean Q(s, mu(s))) of the newest update.");
+        describe_gauge!(
+            GUIDE_LOSS,
+            "Behaviour-cloning term of the newest update: mean squared distance of mu(s) to the guide action, in half ranges (agent.guide_weight > 0)."
+        );
         describe_gauge!(MEAN_Q, "Mean Q(s, a) of the newest minibatch's own actions.");
         describe_histogram!(UPDATE_SECONDS, Unit::Seconds, "Time of one DDPG update, seconds.");
         describe_histogram!(
@@ -127,6 +134,7 @@ impl LearnerMetrics {
             updates: counter!(UPDATES_TOTAL),
             critic_loss: gauge!(CRITIC_LOSS),
             actor_loss: gauge!(ACTOR_LOSS),
+            guide_loss: gauge!(GUIDE_LOSS),
             mean_q: gauge!(MEAN_Q),
             update_seconds: histogram!(UPDATE_SECONDS),
             minibatch_wait_seconds: histogram!(MINIBATCH_WAIT_SECONDS),

@@ -353,6 +353,10 @@ impl Trainer {
         if self.minibatch.is_empty() || stop.is_requested() || self.stop_reason().is_some() {
             return Ok(());
         }
+        // decode_batch cleared the guide; past guide_decay_updates there is none to fill.
+        if let Some(guide) = self.config.guide.as_ref().filter(|_| self.agent.guide_weight() > 0.0) {
+            fill_guide(guide, agent.obs_dim, &mut self.minibatch);
+        }
         self.metrics.observe_policy_lag(self.updates(), &batch.policy_version);
         let learner = &self.config.learner;
         if learner.learning_rate_final_scale < 1.0 {
@@ -366,6 +370,9 @@ impl Trainer {
         self.metrics.updates.increment(1);
         self.metrics.critic_loss.set(report.critic_loss as f64);
         self.metrics.actor_loss.set(report.actor_loss as f64);
+        if self.config.guide.is_some() {
+            self.metrics.guide_loss.set(report.guide_loss as f64);
+        }
         self.metrics.mean_q.set(report.mean_q as f64);
         if !(report.critic_loss.is_finite() && report.actor_loss.is_finite()) {
             tracing::warn!(critic_loss = report.critic_loss, actor_loss = report.actor_loss, "non-finite loss");
@@ -454,4 +461,17 @@ pub fn write_summary(run_dir: &Path, summary: &LearnerSummary) -> anyhow::Result
     std::fs::write(&tmp, text).with_context(|| format!("writing {}", tmp.display()))?;
     std::fs::rename(&tmp, &path).with_context(|| format!("writing {}", path.display()))?;
     Ok(())
+}
+
+/// Writes `guide`'s action and mask for every transition of `batch` (an unguided row, one whose
+/// features show no frontier or with an obstacle close ahead, gets `[0, 0]` and mask 0).
+pub fn fill_guide(guide: &sim::explore::FeatureGuide, obs_dim: usize, batch: &mut Minibatch) {
+    batch.guide.clear();
+    batch.guide_mask.clear();
+    for obs in batch.obs.chunks_exact(obs_dim) {
+        let action = guide.action(obs).filter(|_| guide.is_clear(obs));
+        let (action, mask) = action.map_or(([0.0, 0.0], 0.0), |a| (a, 1.0));
+        batch.guide.extend_from_slice(&action);
+        batch.guide_mask.push(mask);
+    }
 }

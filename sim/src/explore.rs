@@ -117,6 +117,97 @@ impl PathFollower {
     }
 }
 
+/// Half-angle of the cone ahead checked by [`FeatureGuide::is_clear`], radians (45 degrees).
+pub const GUIDE_CONE_RAD: f64 = std::f64::consts::FRAC_PI_4;
+/// Range below which a beam in the cone makes an observation not clear, metres: the robot's
+/// radius plus a period at full speed, and a few centimetres.
+pub const GUIDE_CLEAR_M: f64 = 0.6;
+
+/// The [`PathFollower`]'s command read back from an observation's frontier features (bearing to
+/// the lookahead point on the path to the nearest frontier, and the path length): a guide action
+/// for every stored transition, computed where only the observation is at hand (the learner's
+/// behaviour-cloning term, `agent.guide_weight`). It leaves out what the features do not carry:
+/// the follower's check of the arc ahead (the env's collision monitor slows v anyway) and the
+/// frontier explorer's look into the unknown at an arrived goal. Where those matter, near an
+/// obstacle ahead, [`FeatureGuide::is_clear`] is false.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct FeatureGuide {
+    /// Index of the first frontier feature (the beams come first).
+    first: usize,
+    /// The beams within [`GUIDE_CONE_RAD`] of the heading, `[low, high)`.
+    cone: (usize, usize),
+    /// A beam's range, metres, per observation unit (the observation is range / max range).
+    max_range_m: f64,
+    /// Observation length.
+    obs_dim: usize,
+    lookahead_m: f64,
+    distance_scale_m: f64,
+    step_s: f64,
+    v_min_mps: f64,
+    v_max_mps: f64,
+    w_max_radps: f64,
+    turn_in_place_rad: f64,
+}
+
+impl FeatureGuide {
+    /// The guide for observations of `config`; `None` without frontier features.
+    pub fn new(config: &crate::config::SimConfig) -> Option<Self> {
+        let o = &config.observation;
+        let r = &config.robot;
+        let beams =
+            crate::laser::BeamLayout::new(config.laser.beams as usize, config.laser.fov_deg, config.laser.max_range_m);
+        let inside: Vec<usize> = (0..beams.beams()).filter(|&k| beams.offset_rad(k).abs() <= GUIDE_CONE_RAD).collect();
+        let cone = (inside.first().copied().unwrap_or(0), inside.last().map_or(0, |k| k + 1));
+        o.frontier.then(|| Self {
+            first: config.laser.beams as usize,
+            cone,
+            max_range_m: config.laser.max_range_m,
+            obs_dim: config.observation_dim(),
+            lookahead_m: o.lookahead_m,
+            distance_scale_m: o.distance_scale_m,
+            step_s: r.step_s,
+            v_min_mps: r.v_min_mps,
+            v_max_mps: r.v_max_mps,
+            w_max_radps: r.w_max_radps,
+            turn_in_place_rad: PathFollower::default().turn_in_place_rad,
+        })
+    }
+
+    /// Whether the guide is worth following here: nothing within [`GUIDE_CLEAR_M`] of the robot
+    /// in the laser's cone of [`GUIDE_CONE_RAD`] either side of the heading (closer to an
+    /// obstacle the follower would slide along it or stop), and the path not behind the robot
+    /// (more than 90 degrees off, where the turn's side flips with the least change of heading:
+    /// left, right, left, ... on the spot).
+    pub fn is_clear(&self, obs: &[f32]) -> bool {
+        let ahead = obs[self.first + 1] >= 0.0; // cos of the bearing
+        ahead && obs[self.cone.0..self.cone.1].iter().all(|&r| r as f64 * self.max_range_m >= GUIDE_CLEAR_M)
+    }
+
+    /// The follower's `[v, w]` for one observation, `None` when the features show no frontier
+    /// (the env writes `[0, 1, 1]` then). Panics when `obs` is not of the config's length.
+    pub fn action(&self, obs: &[f32]) -> Option<[f32; 2]> {
+        assert_eq!(obs.len(), self.obs_dim, "an observation of the guide's config");
+        let [sin, cos, distance] = [obs[self.first], obs[self.first + 1], obs[self.first + 2]];
+        if [sin, cos, distance] == [0.0, 1.0, 1.0] {
+            return None;
+        }
+        let error = (sin as f64).atan2(cos as f64);
+        let distance_m = (distance as f64 * self.distance_scale_m).min(self.lookahead_m);
+        let w = (error / self.step_s).clamp(-self.w_max_radps, self.w_max_radps);
+        let v = if error.abs() > self.turn_in_place_rad {
+            0.0
+        } else {
+            self.v_max_mps * error.cos() * (distance_m / (self.v_max_mps * self.step_s)).min(1.0)
+        };
+        let v = v.clamp(self.v_min_mps, self.v_max_mps);
+        if v <= 1e-6 && w.abs() < 1e-3 {
+            let turn = if error < 0.0 { -self.w_max_radps } else { self.w_max_radps };
+            return Some([v as f32, turn as f32]);
+        }
+        Some([v as f32, w as f32])
+    }
+}
+
 /// Robot-frame position after driving `[v, w]` for `t` seconds from the origin, heading +x.
 fn arc_end(v: f64, w: f64, t: f64) -> (f64, f64) {
     if w.abs() < 1e-9 {

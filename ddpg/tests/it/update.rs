@@ -315,3 +315,81 @@ fn a_learning_rate_scale_scales_the_first_adam_step() {
         assert!((h - 0.5 * f).abs() <= 2e-3 * f.abs() + 1e-6, "{h} vs half of {f}");
     }
 }
+
+/// The behaviour-cloning term: with a large `guide_weight` the actor is pulled to the guide
+/// action on the guided rows; with weight 0 the guide is ignored and the update is the paper's.
+#[test]
+fn a_guide_pulls_the_actor_towards_its_actions_and_weight_zero_ignores_it() {
+    let guide_action = [0.3f32, -0.2];
+    let guided = |config: &AgentConfig, seed: u64| {
+        let mut batch = random_minibatch(config, 64, seed);
+        for row in 0..batch.len() {
+            batch.guide.extend_from_slice(&guide_action);
+            // Every fourth row unguided: its (absurd) guide must not count.
+            batch.guide_mask.push(if row % 4 == 3 { 0.0 } else { 1.0 });
+            if row % 4 == 3 {
+                let at = batch.guide.len() - 2;
+                batch.guide[at..].copy_from_slice(&[0.0, 0.4]);
+            }
+        }
+        batch
+    };
+    let distance = |agent: &Agent, batch: &Minibatch, config: &AgentConfig| {
+        let mut actions = vec![0.0; batch.len() * 2];
+        agent.act(&batch.obs, batch.len(), &mut actions);
+        let bounds = config.action_bounds();
+        actions
+            .chunks_exact(2)
+            .map(|a| {
+                (0..2).map(|i| ((a[i] - guide_action[i]) / (0.5 * (bounds[i].1 - bounds[i].0))).powi(2)).sum::<f32>()
+            })
+            .sum::<f32>()
+            / batch.len() as f32
+    };
+
+    let config = AgentConfig { guide_weight: 20.0, actor_learning_rate: 3e-3, ..small_config(4) };
+    let mut agent = Agent::new(&config, &NoiseConfig::default()).unwrap();
+    let batch = guided(&config, 7);
+    let before = distance(&agent, &batch, &config);
+    let mut first_guide_loss = None;
+    for _ in 0..300 {
+        let report = agent.update(&batch);
+        assert!(report.guide_loss.is_finite() && report.guide_loss >= 0.0, "{report:?}");
+        first_guide_loss.get_or_insert(report.guide_loss);
+    }
+    let after = distance(&agent, &batch, &config);
+    assert!(before > 0.05, "the fresh actor is not already at the guide: {before}");
+    assert!(after < 0.1 * before, "mean squared distance to the guide {before} -> {after}");
+    assert!(first_guide_loss.unwrap() > 0.0);
+
+    // Weight 0: the same updates with and without a guide give the same weights.
+    let config = small_config(4);
+    let mut with_guide = Agent::new(&config, &NoiseConfig::default()).unwrap();
+    let mut without = Agent::new(&config, &NoiseConfig::default()).unwrap();
+    let batch = guided(&config, 8);
+    let mut plain = batch.clone();
+    plain.guide.clear();
+    plain.guide_mask.clear();
+    for _ in 0..5 {
+        assert_eq!(with_guide.update(&batch).guide_loss, 0.0);
+        without.update(&plain);
+    }
+    assert_eq!(parameters(with_guide.actor()), parameters(without.actor()));
+
+    // A decaying weight: 1, 2/3, 1/3 of guide_weight, then 0 and the paper's loss again.
+    let config = AgentConfig { guide_weight: 3.0, guide_decay_updates: 3, ..small_config(4) };
+    let mut agent = Agent::new(&config, &NoiseConfig::default()).unwrap();
+    let batch = guided(&config, 9);
+    for expected in [3.0f32, 2.0, 1.0] {
+        assert!((agent.guide_weight() - expected).abs() < 1e-6, "{} != {expected}", agent.guide_weight());
+        assert!(agent.update(&batch).guide_loss > 0.0);
+    }
+    assert_eq!(agent.guide_weight(), 0.0);
+    assert_eq!(agent.update(&batch).guide_loss, 0.0);
+
+    // The guide is part of the training hash (a resume must not change it), off it is not.
+    let plain = small_config(4);
+    assert_ne!(config.training_config_hash(), plain.training_config_hash());
+    let off = AgentConfig { guide_decay_updates: 5, ..plain.clone() };
+    assert_eq!(off.training_config_hash(), plain.training_config_hash());
+}

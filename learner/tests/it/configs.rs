@@ -40,6 +40,18 @@ fn obs_dim_must_equal_the_observation_size() {
 }
 
 #[test]
+fn a_guide_weight_needs_the_frontier_features() {
+    check("", &["agent.guide_weight=0.1"], &["agent.guide_weight", "observation.frontier = true"]);
+    check("", &["agent.guide_weight=-1"], &["agent.guide_weight", "in [0, 100]"]);
+    let with_features = ["observation.frontier=true", "agent.obs_dim=7", "agent.guide_weight=0.1"];
+    check("", &with_features, &[]);
+    let text = crate::tiny_config_text("127.0.0.1:1");
+    let overrides: Vec<String> = with_features.iter().map(|s| s.to_string()).collect();
+    assert!(LearnerConfig::parse(&text, "run.toml", &overrides).unwrap().guide.is_some());
+    assert!(LearnerConfig::parse(&text, "run.toml", &[]).unwrap().guide.is_none());
+}
+
+#[test]
 fn action_bounds_must_equal_the_robot_bounds() {
     check("", &["robot.v_max_mps=0.5"], &["agent.v_max_m_per_s", "robot.v_max_mps (0.5)", "got 0.4"]);
     check("", &["agent.v_min_m_per_s=0.1"], &["agent.v_min_m_per_s", "robot.v_min_mps (0)"]);

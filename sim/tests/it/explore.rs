@@ -135,6 +135,42 @@ fn frontier_features_lead_a_scripted_follower_through_the_room() {
 }
 
 #[test]
+fn the_feature_guide_alone_explores_the_room_and_reads_the_features_as_the_follower_does() {
+    let mut config = SimConfig::default();
+    assert!(explore::FeatureGuide::new(&config).is_none(), "no frontier features, no guide");
+    config.observation.frontier = true;
+    config.observation.previous_action = true;
+    config.episode.max_steps = 400;
+    let guide = explore::FeatureGuide::new(&config).expect("frontier features on");
+    let beams = config.laser.beams as usize;
+    let with_features = |features: [f32; 3]| {
+        let mut obs = vec![0.5f32; config.observation_dim()];
+        obs[beams..beams + 3].copy_from_slice(&features);
+        obs
+    };
+    let (v_max, w_max) = (config.robot.v_max_mps as f32, config.robot.w_max_radps as f32);
+    // No frontier: the env writes [0, 1, 1], and there is nothing to guide to.
+    assert_eq!(guide.action(&with_features([0.0, 1.0, 1.0])), None);
+    // Straight ahead and far: full speed, no turn.
+    assert_eq!(guide.action(&with_features([0.0, 1.0, 0.5])), Some([v_max, 0.0]));
+    // Beside the robot (90 degrees left): turn on the spot at full w.
+    assert_eq!(guide.action(&with_features([1.0, 0.0, 0.5])), Some([0.0, w_max]));
+    // 0.3 rad right (step_s 1 s): w takes the error away in one period, v by its cosine.
+    let [v, w] = guide.action(&with_features([-(0.3f32.sin()), 0.3f32.cos(), 0.5])).unwrap();
+    assert!((w + 0.3).abs() < 1e-5 && (v - v_max * 0.3f32.cos()).abs() < 1e-5, "{v} {w}");
+    // Driving by the guide alone (observation in, action out) explores the room.
+    for seed in [2, 8] {
+        let mut env = Env::with_map(&config, small_room(seed));
+        env.reset(seed, &Start::Random).unwrap();
+        while env.episode().end.is_none() {
+            let a = guide.action(env.observation()).unwrap_or([0.0, w_max]);
+            env.step(a).unwrap();
+        }
+        assert_eq!(env.episode().end, Some(EndReason::Explored), "room {seed}: {}", env.coverage());
+    }
+}
+
+#[test]
 fn observation_without_features_is_the_papers() {
     let config = SimConfig::default();
     assert_eq!(config.observation_dim(), 50);
