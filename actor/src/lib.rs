@@ -113,6 +113,73 @@ pub fn transition(
     record
 }
 
+/// N-step returns for one env (`agent.n_step`): holds the last 1-step records and emits
+/// `(s_t, a_t, sum_{i<n} gamma^i r_{t+i}, s_{t+n})` once `n` steps followed `s_t`; the learner
+/// bootstraps those with `gamma^n`. At a terminal step every held record is emitted with the
+/// steps it has (no bootstrap, so no discount is wrong); at a truncation only a full one is, the
+/// shorter ones are dropped (their bootstrap would need `gamma^m`, m < n). With n = 1 every
+/// record passes through unchanged. Bounded: at most `n` records are held.
+#[derive(Debug, Clone)]
+pub struct NStep {
+    n: usize,
+    gamma: f32,
+    held: std::collections::VecDeque<Transition>,
+}
+
+impl NStep {
+    /// A buffer for `n` steps (at least 1) with discount `gamma`.
+    pub fn new(n: usize, gamma: f32) -> Self {
+        let n = n.max(1);
+        Self { n, gamma, held: std::collections::VecDeque::with_capacity(n) }
+    }
+
+    /// Records held (for the next steps).
+    pub fn held(&self) -> usize {
+        self.held.len()
+    }
+
+    /// Takes the next 1-step record of the env and hands the records due to `emit`, oldest
+    /// first; returns how many were dropped (a truncation's short ones).
+    pub fn push(&mut self, record: Transition, mut emit: impl FnMut(Transition)) -> usize {
+        let flags = record.flags;
+        self.held.push_back(record);
+        if flags & records::FLAG_TERMINAL != 0 {
+            while !self.held.is_empty() {
+                emit(self.combined());
+                self.held.pop_front();
+            }
+            return 0;
+        }
+        if self.held.len() == self.n {
+            emit(self.combined());
+            self.held.pop_front();
+        }
+        if flags & records::FLAG_TRUNCATED != 0 {
+            let dropped = self.held.len();
+            self.held.clear();
+            return dropped;
+        }
+        0
+    }
+
+    /// The oldest held record with the rewards of all held ones and the newest's `next_obs` and
+    /// end flags.
+    fn combined(&self) -> Transition {
+        let mut out = *self.held.front().expect("called with records held");
+        let newest = self.held.back().expect("called with records held");
+        let mut discount = 1.0f32;
+        let mut reward = 0.0f32;
+        for r in &self.held {
+            reward += discount * r.reward;
+            discount *= self.gamma;
+        }
+        out.reward = reward;
+        out.flags = newest.flags;
+        out.next_obs = newest.next_obs;
+        out
+    }
+}
+
 /// The seed of episode `episode` of env `env` of actor `actor` in a run seeded `run_seed`
 /// (SplitMix64 of the parts: distinct streams, same seeds on a rerun). The top bit is always
 /// clear: seeds with it set ([`sim::HELD_OUT_SEED_BIT`]) are the evaluation's held-out maps,
@@ -185,7 +252,7 @@ pub fn run(config: ActorConfig, run_dir: PathBuf, stop: Arc<AtomicBool>) -> Resu
     let wake_service = proto::services::wake(&node, prefix, limits)?;
     let publisher = transitions_service
         .publisher_builder()
-        .initial_max_slice_len(k)
+        .initial_max_slice_len(k * config.agent.n_step.max(1) as usize)
         .create()
         .map_err(|e| anyhow::anyhow!("transition publisher: {e:?}"))?;
     let episode_publisher =
@@ -202,7 +269,10 @@ pub fn run(config: ActorConfig, run_dir: PathBuf, stop: Arc<AtomicBool>) -> Resu
     let mut actions = vec![0.0f32; k * 2];
     let mut env_actions = vec![[0.0f32; 2]; k];
     let mut outcomes: Vec<Result<StepOutcome, sim::env::StepError>> = vec![Ok(StepOutcome::default()); k];
-    let mut records_out = vec![Transition::zeroed(); k];
+    // A terminal step emits up to n_step records of its env (see `NStep`).
+    let n_step = config.agent.n_step.max(1) as usize;
+    let mut records_out = vec![Transition::zeroed(); k * n_step];
+    let mut n_steps = vec![NStep::new(n_step, config.agent.gamma); k];
     let mut sequence = 0u64;
     let tick_sleep = Duration::from_millis(config.actor.tick_sleep_ms);
     tracing::info!(actor_id, envs = k, service_prefix = %prefix, learner = %config.run.learner_address, "actor started");
@@ -280,9 +350,12 @@ pub fn run(config: ActorConfig, run_dir: PathBuf, stop: Arc<AtomicBool>) -> Resu
                 summary.transitions_invalid += 1;
                 tracing::warn!(actor_id, env_id, %error, "transition failed its check; not published");
             } else {
-                records_out[count] = record;
-                count += 1;
-                sequence += 1;
+                n_steps[env_id].push(record, |mut record| {
+                    record.sequence = sequence;
+                    records_out[count] = record;
+                    count += 1;
+                    sequence += 1;
+                });
             }
         }
         let mut dropped = 0;
@@ -368,5 +441,62 @@ impl ActorConfig {
         let device = ddpg::burn::tensor::Device::flex();
         let network = ddpg::Actor::new(&agent, &device);
         Policy::from_actor(&self.agent, &network, 0)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn record(step: u32, reward: f32, flags: u32) -> Transition {
+        let mut r = Transition::zeroed();
+        r.step_index = step;
+        r.reward = reward;
+        r.flags = flags;
+        r.obs[0] = step as f32;
+        r.next_obs[0] = step as f32 + 1.0;
+        r
+    }
+
+    fn run(n: usize, steps: &[(f32, u32)]) -> (Vec<Transition>, usize) {
+        let mut buffer = NStep::new(n, 0.5);
+        let (mut out, mut dropped) = (Vec::new(), 0);
+        for (i, &(reward, flags)) in steps.iter().enumerate() {
+            dropped += buffer.push(record(i as u32, reward, flags), |r| out.push(r));
+            assert!(buffer.held() < n, "at most n - 1 records wait");
+        }
+        (out, dropped)
+    }
+
+    #[test]
+    fn n_step_sums_discounted_rewards_and_takes_the_nth_next_observation() {
+        // One step: every record unchanged.
+        let (out, dropped) = run(1, &[(1.0, 0), (2.0, 0), (3.0, records::FLAG_TRUNCATED)]);
+        assert_eq!((out.len(), dropped), (3, 0));
+        assert_eq!(out[2], record(2, 3.0, records::FLAG_TRUNCATED));
+
+        // Three steps, gamma 0.5, ending terminal: full records, then the tail with what it has.
+        let steps = [(1.0, 0), (2.0, 0), (4.0, 0), (8.0, 0), (16.0, records::FLAG_TERMINAL)];
+        let (out, dropped) = run(3, &steps);
+        assert_eq!(dropped, 0);
+        let summary: Vec<(u32, f32, f32, u32)> =
+            out.iter().map(|r| (r.step_index, r.reward, r.next_obs[0], r.flags)).collect();
+        assert_eq!(
+            summary,
+            [
+                (0, 1.0 + 1.0 + 1.0, 3.0, 0),
+                (1, 2.0 + 2.0 + 2.0, 4.0, 0),
+                (2, 4.0 + 4.0 + 4.0, 5.0, records::FLAG_TERMINAL),
+                (3, 8.0 + 8.0, 5.0, records::FLAG_TERMINAL),
+                (4, 16.0, 5.0, records::FLAG_TERMINAL),
+            ]
+        );
+
+        // Ending truncated: the full record is emitted, the shorter ones are dropped.
+        let steps = [(1.0, 0), (2.0, 0), (4.0, 0), (8.0, records::FLAG_TRUNCATED)];
+        let (out, dropped) = run(3, &steps);
+        assert_eq!(dropped, 2);
+        let summary: Vec<(u32, f32, u32)> = out.iter().map(|r| (r.step_index, r.reward, r.flags)).collect();
+        assert_eq!(summary, [(0, 1.0 + 1.0 + 1.0, 0), (1, 2.0 + 2.0 + 2.0, records::FLAG_TRUNCATED)]);
     }
 }

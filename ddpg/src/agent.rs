@@ -320,8 +320,12 @@ impl Agent {
     fn batch_tensors(&self, batch: &Minibatch) -> BatchTensors {
         batch.assert_shapes(self.config.obs_dim, self.config.action_dim);
         let len = batch.len();
-        // gamma * (1 - terminal), per transition: 0 for a terminal s', gamma for a truncated one.
-        let gamma = self.config.gamma;
+        // gamma^n * (1 - terminal), per transition: 0 for a terminal s', gamma^n for a truncated
+        // one (n = agent.n_step: s' is n steps after s).
+        let gamma = match self.config.n_step {
+            1 => self.config.gamma,
+            n => self.config.gamma.powi(n as i32),
+        };
         let discount: Vec<f32> = batch.terminal.iter().map(|&end| if end { 0.0 } else { gamma }).collect();
         BatchTensors {
             obs: self.plain_tensor(&batch.obs, len, self.config.obs_dim),

@@ -87,6 +87,10 @@ pub struct AgentConfig {
     /// Updates over which `guide_weight` falls linearly to 0, after which the actor loss is the
     /// paper's again; 0 = the weight stays.
     pub guide_decay_updates: u64,
+    /// Steps per return, in [1, 64] (the paper: 1). With n above 1 the actors store
+    /// `(s_t, a_t, sum_{i<n} gamma^i r_{t+i}, s_{t+n})` and the Bellman target bootstraps with
+    /// `gamma^n`.
+    pub n_step: u32,
 }
 
 impl Default for AgentConfig {
@@ -110,6 +114,7 @@ impl Default for AgentConfig {
             seed: 0,
             guide_weight: 0.0,
             guide_decay_updates: 0,
+            n_step: 1,
         }
     }
 }
@@ -196,6 +201,7 @@ impl AgentConfig {
             "in [0, 100]",
             self.guide_weight,
         )?;
+        check((1..=64).contains(&self.n_step), "agent.n_step", "in [1, 64]", self.n_step)?;
         Ok(())
     }
 
@@ -250,6 +256,10 @@ impl AgentConfig {
             hasher.write_str("guide");
             hasher.write_f32(self.guide_weight);
             hasher.write_u64(self.guide_decay_updates);
+        }
+        if self.n_step > 1 {
+            hasher.write_str("n_step");
+            hasher.write_u64(self.n_step as u64);
         }
         hasher.finish()
     }

@@ -393,3 +393,26 @@ fn a_guide_pulls_the_actor_towards_its_actions_and_weight_zero_ignores_it() {
     let off = AgentConfig { guide_decay_updates: 5, ..plain.clone() };
     assert_eq!(off.training_config_hash(), plain.training_config_hash());
 }
+
+/// With `n_step` n the Bellman target bootstraps with gamma^n (s' is n steps on); terminal rows
+/// do not bootstrap at all.
+#[test]
+fn n_step_targets_bootstrap_with_gamma_to_the_n() {
+    let one = small_config(4);
+    let three = AgentConfig { n_step: 3, ..one.clone() };
+    let batch = random_minibatch(&one, 64, 4);
+    let y1 = Agent::new(&one, &NoiseConfig::default()).unwrap().bellman_targets(&batch);
+    let y3 = Agent::new(&three, &NoiseConfig::default()).unwrap().bellman_targets(&batch);
+    let gamma = one.gamma;
+    for row in 0..batch.len() {
+        let (r, q1, q3) = (batch.reward[row], y1[row] - batch.reward[row], y3[row] - batch.reward[row]);
+        if batch.terminal[row] {
+            assert_eq!((q1, q3), (0.0, 0.0), "row {row}");
+        } else {
+            // Same networks (same seed): gamma Q' against gamma^3 Q'.
+            assert!((q3 - q1 * gamma * gamma).abs() < 1e-5 * (1.0 + q1.abs()), "row {row}: r {r}, {q1} {q3}");
+        }
+    }
+    assert!(AgentConfig { n_step: 0, ..one.clone() }.validate().is_err());
+    assert!(AgentConfig { n_step: 65, ..one }.validate().is_err());
+}
