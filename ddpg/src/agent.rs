@@ -428,13 +428,8 @@ impl Agent {
         let policy_q = frozen_critic.forward(batch.obs.clone(), policy_action.clone()); // Q(s, mu(s))
         let q_loss = policy_q.clone().mean().neg(); // Eq. 5: ascend 1/N sum Q(s, mu(s))
         let Some((guide, mask, guided)) = batch.guide.as_ref() else {
-            let mut all_gradients = q_loss.backward();
-            let mut gradients = GradientsParams::from_module(&mut all_gradients, &self.actor);
-            let threshold = self.config.gradient_threshold;
-            let ([loss], gradient_norm) =
-                clip_gradients_per_parameter(&self.actor, &mut gradients, threshold, [q_loss.inner()]);
-            let lr = self.config.actor_learning_rate * self.learning_rate_scale;
-            self.actor = self.actor_optimizer.step(lr, self.actor.clone(), gradients); // Adam + L2
+            let scalars = [q_loss.clone().inner()];
+            let ([loss], gradient_norm) = self.actor_descend(q_loss, scalars);
             return ActorStepReport { loss, guide_loss: 0.0, gradient_norm };
         };
         // Beyond the paper (TD3+BC's form): -mean Q / mean |Q| + weight * the behaviour-cloning
@@ -444,15 +439,22 @@ impl Agent {
         let half_range = self.plain_tensor(&half_range, 1, self.config.action_dim);
         let error = (policy_action - guide.clone()) / half_range;
         let guide_loss = (error.square().sum_dim(1) * mask.clone()).sum() / *guided as f32;
-        let loss = q_loss.clone() / q_scale + guide_loss.clone() * self.guide_weight();
+        let scalars = [q_loss.clone().inner(), guide_loss.clone().inner()];
+        let loss = q_loss / q_scale + guide_loss * self.guide_weight();
+        let ([loss, guide_loss], gradient_norm) = self.actor_descend(loss, scalars);
+        ActorStepReport { loss, guide_loss, gradient_norm }
+    }
+
+    /// Backward of `loss` into the actor, the per-parameter gradient threshold, an Adam step;
+    /// returns `scalars` read back with the gradients' norm, and that norm before clipping.
+    fn actor_descend<const N: usize>(&mut self, loss: Tensor<1>, scalars: [Tensor<1>; N]) -> ([f32; N], f32) {
         let mut all_gradients = loss.backward();
         let mut gradients = GradientsParams::from_module(&mut all_gradients, &self.actor);
         let threshold = self.config.gradient_threshold;
-        let ([loss, guide_loss], gradient_norm) =
-            clip_gradients_per_parameter(&self.actor, &mut gradients, threshold, [q_loss.inner(), guide_loss.inner()]);
+        let (values, gradient_norm) = clip_gradients_per_parameter(&self.actor, &mut gradients, threshold, scalars);
         let lr = self.config.actor_learning_rate * self.learning_rate_scale;
         self.actor = self.actor_optimizer.step(lr, self.actor.clone(), gradients); // Adam + L2
-        ActorStepReport { loss, guide_loss, gradient_norm }
+        (values, gradient_norm)
     }
 
     /// Eq. 1-2: `theta' <- tau theta + (1 - tau) theta'` for the actor and the critic.
