@@ -118,7 +118,7 @@ pub fn transition(
 /// bootstraps those with `gamma^n`. At a terminal step every held record is emitted with the
 /// steps it has (no bootstrap, so no discount is wrong); at a truncation only a full one is, the
 /// shorter ones are dropped (their bootstrap would need `gamma^m`, m < n). With n = 1 every
-/// record passes through unchanged. Bounded: at most `n` records are held.
+/// record passes through unchanged. Bounded: at most `n - 1` records wait between steps.
 #[derive(Debug, Clone)]
 pub struct NStep {
     n: usize,
@@ -127,10 +127,10 @@ pub struct NStep {
 }
 
 impl NStep {
-    /// A buffer for `n` steps (at least 1) with discount `gamma`.
+    /// A buffer for `n` steps (at least 1, as `agent.n_step` is checked) with discount `gamma`.
     pub fn new(n: usize, gamma: f32) -> Self {
-        let n = n.max(1);
-        Self { n, gamma, held: std::collections::VecDeque::with_capacity(n) }
+        assert!(n >= 1, "n-step returns need n >= 1");
+        Self { n, gamma, held: std::collections::VecDeque::with_capacity(n - 1) }
     }
 
     /// Records held (for the next steps).
@@ -139,8 +139,11 @@ impl NStep {
     }
 
     /// Takes the next 1-step record of the env and hands the records due to `emit`, oldest
-    /// first; returns how many were dropped (a truncation's short ones).
-    pub fn push(&mut self, record: Transition, mut emit: impl FnMut(Transition)) -> usize {
+    /// first.
+    pub fn push(&mut self, record: Transition, mut emit: impl FnMut(Transition)) {
+        if self.n == 1 {
+            return emit(record); // the paper's 1-step target: no copy through the queue
+        }
         let flags = record.flags;
         self.held.push_back(record);
         if flags & records::FLAG_TERMINAL != 0 {
@@ -148,18 +151,15 @@ impl NStep {
                 emit(self.combined());
                 self.held.pop_front();
             }
-            return 0;
+            return;
         }
         if self.held.len() == self.n {
             emit(self.combined());
             self.held.pop_front();
         }
         if flags & records::FLAG_TRUNCATED != 0 {
-            let dropped = self.held.len();
             self.held.clear();
-            return dropped;
         }
-        0
     }
 
     /// The oldest held record with the rewards of all held ones and the newest's `next_obs` and
@@ -252,7 +252,7 @@ pub fn run(config: ActorConfig, run_dir: PathBuf, stop: Arc<AtomicBool>) -> Resu
     let wake_service = proto::services::wake(&node, prefix, limits)?;
     let publisher = transitions_service
         .publisher_builder()
-        .initial_max_slice_len(k * config.agent.n_step.max(1) as usize)
+        .initial_max_slice_len(k * config.agent.n_step as usize)
         .create()
         .map_err(|e| anyhow::anyhow!("transition publisher: {e:?}"))?;
     let episode_publisher =
@@ -270,7 +270,7 @@ pub fn run(config: ActorConfig, run_dir: PathBuf, stop: Arc<AtomicBool>) -> Resu
     let mut env_actions = vec![[0.0f32; 2]; k];
     let mut outcomes: Vec<Result<StepOutcome, sim::env::StepError>> = vec![Ok(StepOutcome::default()); k];
     // A terminal step emits up to n_step records of its env (see `NStep`).
-    let n_step = config.agent.n_step.max(1) as usize;
+    let n_step = config.agent.n_step as usize;
     let mut records_out = vec![Transition::zeroed(); k * n_step];
     let mut n_steps = vec![NStep::new(n_step, config.agent.gamma); k];
     let mut sequence = 0u64;
@@ -458,13 +458,16 @@ mod tests {
         r
     }
 
+    /// The records emitted, and how many steps left none (a truncation's short ones).
     fn run(n: usize, steps: &[(f32, u32)]) -> (Vec<Transition>, usize) {
         let mut buffer = NStep::new(n, 0.5);
-        let (mut out, mut dropped) = (Vec::new(), 0);
+        let mut out = Vec::new();
         for (i, &(reward, flags)) in steps.iter().enumerate() {
-            dropped += buffer.push(record(i as u32, reward, flags), |r| out.push(r));
+            buffer.push(record(i as u32, reward, flags), |r| out.push(r));
             assert!(buffer.held() < n, "at most n - 1 records wait");
         }
+        assert_eq!(buffer.held(), 0, "an episode's end leaves nothing held");
+        let dropped = steps.len() - out.len();
         (out, dropped)
     }
 

@@ -88,25 +88,16 @@ impl LearnerConfig {
         let sim = SimConfig::from_toml_str(&resolved_toml, &run_file.file, ALL_SECTIONS)?;
         check_agent_matches_sim(&agent, &sim, &run_file.file)?;
         let guide = if agent.guide_weight > 0.0 {
-            if agent.action_dim != 2 {
-                return Err(ConfigError {
-                    file: run_file.file.clone(),
-                    field: "agent.guide_weight".into(),
-                    message: format!(
-                        "is {}, but guide actions are (v, w): needs agent.action_dim = 2",
-                        agent.guide_weight
-                    ),
-                });
-            }
-            let guide = sim::explore::FeatureGuide::new(&sim).ok_or_else(|| ConfigError {
+            let refuse = |why: &str| ConfigError {
                 file: run_file.file.clone(),
                 field: "agent.guide_weight".into(),
-                message: format!(
-                    "is {}, but the guide actions come from the frontier features: set observation.frontier = true or agent.guide_weight = 0",
-                    agent.guide_weight
-                ),
-            })?;
-            Some(guide)
+                message: format!("is {}, but {why}", agent.guide_weight),
+            };
+            if agent.action_dim != 2 {
+                return Err(refuse("guide actions are (v, w): needs agent.action_dim = 2"));
+            }
+            let why = "the guide actions come from the frontier features: set observation.frontier = true or agent.guide_weight = 0";
+            Some(sim::explore::FeatureGuide::new(&sim).ok_or_else(|| refuse(why))?)
         } else {
             None
         };

@@ -15,6 +15,9 @@ pub const SIM_SECTIONS: &[&str] = &["world", "robot", "laser", "occupancy", "rew
 
 /// Observation entries added by `observation.frontier`.
 pub const FRONTIER_FEATURES: usize = 3;
+/// The frontier features when there is no frontier left to go to: bearing 0 (sin 0, cos 1) and
+/// the longest distance.
+pub const NO_FRONTIER_FEATURES: [f32; FRONTIER_FEATURES] = [0.0, 1.0, 1.0];
 /// Observation entries added by `observation.previous_action`.
 pub const PREVIOUS_ACTION_FEATURES: usize = 2;
 

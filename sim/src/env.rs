@@ -407,7 +407,7 @@ impl Env {
         let o = &self.config.observation;
         let at = Point2::from(self.pose.translation.vector);
         f.planner.update(&self.map);
-        let mut features = [0.0f32, 1.0, 1.0];
+        let mut features = crate::config::NO_FRONTIER_FEATURES;
         let mut before = f.goal.and_then(|g| f.planner.distance_m(g));
         f.progress_m = 0.0;
         // Bounded: each round drops a frontier or ends the loop.

@@ -52,7 +52,7 @@ pub fn wrap(a: f64) -> f64 {
 /// heading error away within one control period (clamped to w_max); v is v_max scaled by the
 /// cosine of the error, zero when the error exceeds `turn_in_place_rad`, and slowed so the robot
 /// does not overshoot the target or close on an obstacle ahead.
-#[derive(Debug, Clone, Copy)]
+#[derive(Debug, Clone, Copy, PartialEq)]
 pub struct PathFollower {
     /// Heading error above which the robot turns on the spot, radians.
     pub turn_in_place_rad: f64,
@@ -74,13 +74,7 @@ impl PathFollower {
         let offset = target - Point2::from(pose.translation.vector);
         let distance = offset.norm();
         let error = bearing(pose, target);
-        let w = (error / robot.step_s).clamp(-robot.w_max_radps, robot.w_max_radps);
-        let mut v: f64 = if error.abs() > self.turn_in_place_rad {
-            0.0
-        } else {
-            robot.v_max_mps * error.cos() * (distance / (robot.v_max_mps * robot.step_s)).min(1.0)
-        };
-        v = v.clamp(robot.v_min_mps, robot.v_max_mps);
+        let (mut v, w) = self.steer(robot, error, distance);
         if v > 1e-6 && !arc_is_clear(env, v, w, self.stop_clearance_m) {
             // Blocked: among a small window of slower and more turning arcs, take the clear one
             // that ends nearest the target (it slides along the obstacle).
@@ -108,13 +102,32 @@ impl PathFollower {
                 _ => v = robot.v_min_mps.max(0.0).min(robot.v_max_mps),
             }
         }
-        if v <= 1e-6 && w.abs() < 1e-3 {
-            // Standing still is a bump after a few periods: turn instead.
-            let turn = if error < 0.0 { -robot.w_max_radps } else { robot.w_max_radps };
-            return [v as f32, turn as f32];
-        }
-        [v as f32, w as f32]
+        never_still(robot, v, w, error)
     }
+
+    /// The control law without the obstacle check: `(v, w)` for a heading error `error_rad` and
+    /// a target `distance_m` away. w takes the error away within one period (clamped to
+    /// w_max); v is v_max by the error's cosine, slowed not to overshoot, 0 past
+    /// `turn_in_place_rad`.
+    pub fn steer(&self, robot: &crate::config::RobotConfig, error_rad: f64, distance_m: f64) -> (f64, f64) {
+        let w = (error_rad / robot.step_s).clamp(-robot.w_max_radps, robot.w_max_radps);
+        let v = if error_rad.abs() > self.turn_in_place_rad {
+            0.0
+        } else {
+            robot.v_max_mps * error_rad.cos() * (distance_m / (robot.v_max_mps * robot.step_s)).min(1.0)
+        };
+        (v.clamp(robot.v_min_mps, robot.v_max_mps), w)
+    }
+}
+
+/// `[v, w]`, except that standing still (a bump after a few periods) becomes a turn towards the
+/// error's side at full w.
+fn never_still(robot: &crate::config::RobotConfig, v: f64, w: f64, error_rad: f64) -> [f32; 2] {
+    if v <= 1e-6 && w.abs() < 1e-3 {
+        let turn = if error_rad < 0.0 { -robot.w_max_radps } else { robot.w_max_radps };
+        return [v as f32, turn as f32];
+    }
+    [v as f32, w as f32]
 }
 
 /// Half-angle of the cone ahead checked by [`FeatureGuide::is_clear`], radians (45 degrees).
@@ -130,7 +143,7 @@ pub const GUIDE_CLEAR_M: f64 = 0.6;
 /// the follower's check of the arc ahead (the env's collision monitor slows v anyway) and the
 /// frontier explorer's look into the unknown at an arrived goal. Where those matter, near an
 /// obstacle ahead, [`FeatureGuide::is_clear`] is false.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, PartialEq)]
 pub struct FeatureGuide {
     /// Index of the first frontier feature (the beams come first).
     first: usize,
@@ -142,18 +155,14 @@ pub struct FeatureGuide {
     obs_dim: usize,
     lookahead_m: f64,
     distance_scale_m: f64,
-    step_s: f64,
-    v_min_mps: f64,
-    v_max_mps: f64,
-    w_max_radps: f64,
-    turn_in_place_rad: f64,
+    robot: crate::config::RobotConfig,
+    follower: PathFollower,
 }
 
 impl FeatureGuide {
     /// The guide for observations of `config`; `None` without frontier features.
     pub fn new(config: &crate::config::SimConfig) -> Option<Self> {
         let o = &config.observation;
-        let r = &config.robot;
         let beams =
             crate::laser::BeamLayout::new(config.laser.beams as usize, config.laser.fov_deg, config.laser.max_range_m);
         let inside: Vec<usize> = (0..beams.beams()).filter(|&k| beams.offset_rad(k).abs() <= GUIDE_CONE_RAD).collect();
@@ -165,11 +174,8 @@ impl FeatureGuide {
             obs_dim: config.observation_dim(),
             lookahead_m: o.lookahead_m,
             distance_scale_m: o.distance_scale_m,
-            step_s: r.step_s,
-            v_min_mps: r.v_min_mps,
-            v_max_mps: r.v_max_mps,
-            w_max_radps: r.w_max_radps,
-            turn_in_place_rad: PathFollower::default().turn_in_place_rad,
+            robot: config.robot.clone(),
+            follower: PathFollower::default(),
         })
     }
 
@@ -184,27 +190,17 @@ impl FeatureGuide {
     }
 
     /// The follower's `[v, w]` for one observation, `None` when the features show no frontier
-    /// (the env writes `[0, 1, 1]` then). Panics when `obs` is not of the config's length.
+    /// ([`crate::config::NO_FRONTIER_FEATURES`]). Panics when `obs` is not of the config's length.
     pub fn action(&self, obs: &[f32]) -> Option<[f32; 2]> {
         assert_eq!(obs.len(), self.obs_dim, "an observation of the guide's config");
-        let [sin, cos, distance] = [obs[self.first], obs[self.first + 1], obs[self.first + 2]];
-        if [sin, cos, distance] == [0.0, 1.0, 1.0] {
+        let features = &obs[self.first..self.first + crate::config::FRONTIER_FEATURES];
+        if features == crate::config::NO_FRONTIER_FEATURES {
             return None;
         }
-        let error = (sin as f64).atan2(cos as f64);
-        let distance_m = (distance as f64 * self.distance_scale_m).min(self.lookahead_m);
-        let w = (error / self.step_s).clamp(-self.w_max_radps, self.w_max_radps);
-        let v = if error.abs() > self.turn_in_place_rad {
-            0.0
-        } else {
-            self.v_max_mps * error.cos() * (distance_m / (self.v_max_mps * self.step_s)).min(1.0)
-        };
-        let v = v.clamp(self.v_min_mps, self.v_max_mps);
-        if v <= 1e-6 && w.abs() < 1e-3 {
-            let turn = if error < 0.0 { -self.w_max_radps } else { self.w_max_radps };
-            return Some([v as f32, turn as f32]);
-        }
-        Some([v as f32, w as f32])
+        let error = (features[0] as f64).atan2(features[1] as f64);
+        let distance_m = (features[2] as f64 * self.distance_scale_m).min(self.lookahead_m);
+        let (v, w) = self.follower.steer(&self.robot, error, distance_m);
+        Some(never_still(&self.robot, v, w, error))
     }
 }
 

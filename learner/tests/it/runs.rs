@@ -232,7 +232,9 @@ async fn the_average_policy_is_the_mean_of_the_newest_rounds() {
     assert!((0.0..=1.0).contains(&v.coverage_mean) && v.metres_mean > 0.0, "{average:?}");
     let json = read_summary(run_dir.path());
     assert_eq!(json["average"]["rounds"], 2);
-    assert_eq!(json["average"]["metres_mean"], v.metres_mean, "the validation's numbers, flattened");
+    // serde_json's default float parser may be 1 ULP off (no `float_roundtrip` feature).
+    let metres = json["average"]["metres_mean"].as_f64().expect("metres_mean is a number");
+    assert!((metres - v.metres_mean).abs() <= 1e-12 * v.metres_mean, "the validation's numbers, flattened: {metres}");
     assert_eq!(json["average"]["last_round_updates"], average.last_round_updates);
     // rounds/ holds the round actors (validate_average_rounds is 1); average/ exactly one
     // checkpoint, tagged with the final update count.
