@@ -49,6 +49,10 @@ pub struct Minibatch {
     /// Per transition, 1 where `guide` holds a guide action and 0 where it does not (`[len]`, or
     /// empty with `guide`).
     pub guide_mask: Vec<f32>,
+    /// Importance weights of prioritised replay, `[len]`, or empty (every row weighs 1). With
+    /// them the critic loss is `1/N sum w_i (y_i - Q(s_i, a_i))^2` and the update keeps each
+    /// row's |TD error| for replay's priorities ([`Agent::td_abs`]).
+    pub weight: Vec<f32>,
 }
 
 impl Minibatch {
@@ -62,6 +66,7 @@ impl Minibatch {
             terminal: Vec::with_capacity(capacity),
             guide: Vec::new(),
             guide_mask: Vec::new(),
+            weight: Vec::new(),
         }
     }
 
@@ -84,6 +89,7 @@ impl Minibatch {
         self.terminal.clear();
         self.guide.clear();
         self.guide_mask.clear();
+        self.weight.clear();
     }
 
     /// Append one transition.
@@ -106,6 +112,7 @@ impl Minibatch {
             assert_eq!(self.guide.len(), len * action_dim, "guide must be empty or [len, action_dim]");
             assert_eq!(self.guide_mask.len(), len, "guide_mask must be [len] with a guide");
         }
+        assert!(self.weight.is_empty() || self.weight.len() == len, "weight must be empty or [len]");
     }
 }
 
@@ -168,6 +175,8 @@ pub struct Agent {
     pub(crate) action_bounds: Vec<(f32, f32)>,
     /// Both learning rates are the config's times this (a schedule's; not checkpointed).
     pub(crate) learning_rate_scale: f64,
+    /// |y - Q(s, a)| per row of the last critic step on a weighted minibatch (empty otherwise).
+    pub(crate) td_abs: Vec<f32>,
 }
 
 impl std::fmt::Debug for Agent {
@@ -210,6 +219,7 @@ impl Agent {
             update_count: 0,
             action_bounds: config.action_bounds(),
             learning_rate_scale: 1.0,
+            td_abs: Vec::new(),
             plain_device,
         })
     }
@@ -229,6 +239,12 @@ impl Agent {
     pub fn set_learning_rate_scale(&mut self, scale: f64) {
         assert!(scale > 0.0 && scale <= 1.0, "learning-rate scale {scale} not in (0, 1]");
         self.learning_rate_scale = scale;
+    }
+
+    /// |y - Q(s, a)| per row, before the step, of the last update on a minibatch with importance
+    /// weights (prioritised replay's new priorities); empty after one without.
+    pub fn td_abs(&self) -> &[f32] {
+        &self.td_abs
     }
 
     /// Updates done so far.
@@ -334,6 +350,7 @@ impl Agent {
             next_obs: self.plain_tensor(&batch.next_obs, len, self.config.obs_dim),
             discount: self.plain_tensor(&discount, len, 1),
             guide: self.guide_tensors(batch),
+            weight: (!batch.weight.is_empty()).then(|| self.plain_tensor(&batch.weight, len, 1)),
         }
     }
 
@@ -404,7 +421,18 @@ impl Agent {
         let target_q = self.bellman_target_tensor(batch); // Eq. 4, no gradient
         let q = self.critic.forward(batch.obs.clone(), batch.action.clone()); // Q(s, a)
         let mean_q = q.clone().inner().mean();
-        let loss = (q - target_q).square().mean(); // Eq. 3: L = 1/N sum (y - Q(s, a))^2
+        let td = q - target_q;
+        let loss = match batch.weight.as_ref() {
+            None => {
+                self.td_abs.clear();
+                td.square().mean() // Eq. 3: L = 1/N sum (y - Q(s, a))^2
+            }
+            Some(weight) => {
+                // Prioritised replay: 1/N sum w_i (y_i - Q)^2, and |y - Q| for the priorities.
+                self.td_abs = read_f32(td.clone().inner().abs());
+                (td.square() * weight.clone()).mean()
+            }
+        };
         let mut gradients = GradientsParams::from_grads(loss.backward(), &self.critic);
         let threshold = self.config.gradient_threshold;
         let ([loss, mean_q], gradient_norm) =
@@ -478,6 +506,8 @@ struct BatchTensors {
     /// Guide actions `[len, action_dim]`, mask `[len, 1]` and the count of guided rows, when the
     /// behaviour-cloning term is on.
     guide: Option<(Tensor<2>, Tensor<2>, usize)>,
+    /// Importance weights `[len, 1]` (prioritised replay), or `None`: every row weighs 1.
+    weight: Option<Tensor<2>>,
 }
 
 /// Read a tensor's values as f32.

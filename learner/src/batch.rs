@@ -46,6 +46,12 @@ pub enum BatchError {
         /// The row.
         row: usize,
     },
+    /// An importance weight outside (0, 1].
+    #[error("batch weight of row {row} is not in (0, 1]")]
+    Weight {
+        /// The row.
+        row: usize,
+    },
     /// A terminal flag other than 0 or 1.
     #[error("batch terminal flag of row {row} is {value}, must be 0 or 1")]
     TerminalFlag {
@@ -115,7 +121,13 @@ pub fn decode_batch(
             found: batch.policy_version.len() * 8,
         });
     }
+    // Prioritised replay's keys and weights come together, per row, or not at all.
+    let prioritized = !(batch.key.is_empty() && batch.weight.is_empty());
+    if prioritized && batch.key.len() != count {
+        return Err(BatchError::Length { column: "key", count, expected: count * 8, found: batch.key.len() * 8 });
+    }
     // Check every column before writing any, so that a bad batch leaves `out` empty.
+    let weight = if prioritized { Some(f32_column("weight", &batch.weight, count, 1)?) } else { None };
     let obs = f32_column("obs", &batch.obs, count, obs_dim)?;
     let action = f32_column("action", &batch.action, count, action_dim)?;
     let reward = f32_column("reward", &batch.reward, count, 1)?;
@@ -125,13 +137,22 @@ pub fn decode_batch(
     out.reward.extend(reward);
     out.next_obs.extend(next_obs);
     out.terminal.extend(batch.terminal.iter().map(|&flag| flag == 1));
+    if let Some(weight) = weight {
+        out.weight.extend(weight);
+        if let Some(row) = out.weight.iter().position(|&w| !(w > 0.0 && w <= 1.0)) {
+            out.clear();
+            return Err(BatchError::Weight { row });
+        }
+    }
     debug_assert_eq!(out.len(), count);
     Ok(())
 }
 
 /// Encodes a minibatch as a [`SampleBatch`] (the replay server's layout): for tests and fakes.
+/// Importance weights, when the minibatch has them, go with keys `0..len`.
 pub fn encode_batch(batch: &Minibatch, obs_dim: usize, action_dim: usize) -> SampleBatch {
     let bytes = |values: &[f32]| values.iter().flat_map(|v| v.to_le_bytes()).collect::<Vec<u8>>();
+    let key = if batch.weight.is_empty() { Vec::new() } else { (0..batch.len() as u64).collect() };
     SampleBatch {
         count: batch.len() as u32,
         obs_dim: obs_dim as u32,
@@ -144,5 +165,7 @@ pub fn encode_batch(batch: &Minibatch, obs_dim: usize, action_dim: usize) -> Sam
         policy_version: vec![0; batch.len()],
         episodes: Vec::new(),
         inserts_total: 0,
+        key,
+        weight: bytes(&batch.weight).into(),
     }
 }

@@ -4,6 +4,7 @@
 //!
 //! - [`config`]: the run file's sections, checked, and the agent-versus-simulator check.
 //! - [`feed`]: the replay `Sample` stream, reconnecting with bounded backoff.
+//! - [`priorities`]: prioritised replay's |TD errors| back to replay (bounded queue, merged calls).
 //! - [`batch`]: `SampleBatch` bytes into a ddpg `Minibatch`, every length checked.
 //! - [`trainer`]: the update loop, the stop rules, `learner-summary.json`.
 //! - [`server`]: the `Learner` gRPC service (weights stream, status).
@@ -21,6 +22,7 @@ pub mod config;
 pub mod episodes;
 pub mod feed;
 pub mod metrics;
+pub mod priorities;
 pub mod server;
 pub mod trainer;
 pub mod validate;
@@ -162,8 +164,14 @@ pub async fn start(
         let base_dir = Path::new(&config.file).parent().unwrap_or(Path::new(".")).to_path_buf();
         validate::Validator::new(sim, &base_dir, &config.learner, run_dir)?
     };
+    let priorities = if config.replay.priority_exponent > 0.0 {
+        Some(priorities::spawn(&config.run.replay_address, message_bytes_max, stop.subscribe())?)
+    } else {
+        None
+    };
     let mut trainer = Trainer::new(config.clone(), agent, episodes, window, log, run_dir, weights_tx, progress.clone())
-        .with_validator(validator);
+        .with_validator(validator)
+        .with_priorities(priorities);
     if resume {
         // Actors get the resumed weights at once.
         trainer.publish()?;

@@ -37,6 +37,9 @@ pub const REPLAY_RECONNECTS_TOTAL: &str = "explore_learner_replay_reconnects_tot
 pub const RESUMED: &str = "explore_learner_resumed";
 /// Checkpoints written.
 pub const CHECKPOINTS_TOTAL: &str = "explore_learner_checkpoints_total";
+/// Prioritised replay: rows whose |TD error| went to replay (`sent`), were dropped because the
+/// sender's queue was full (`dropped`), or whose call to replay failed (`failed`).
+pub const PRIORITY_ROWS_TOTAL: &str = "explore_learner_priority_rows_total";
 
 /// Rows of one minibatch whose policy lag is observed. Rows are drawn uniformly by replay, so
 /// the first rows are a uniform sample of the sampled transitions; the bound keeps the cost per
@@ -130,6 +133,10 @@ impl LearnerMetrics {
         describe_counter!(REPLAY_RECONNECTS_TOTAL, "Sample streams from replay opened after the first.");
         describe_gauge!(RESUMED, "1 when this learner process resumed from a checkpoint, 0 for a fresh start.");
         describe_counter!(CHECKPOINTS_TOTAL, "Checkpoints written.");
+        describe_counter!(
+            PRIORITY_ROWS_TOTAL,
+            "Prioritised replay: sampled rows whose |TD error| was sent to replay, dropped (queue full) or failed (call failed)."
+        );
         Self {
             updates: counter!(UPDATES_TOTAL),
             critic_loss: gauge!(CRITIC_LOSS),

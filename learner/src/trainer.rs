@@ -120,6 +120,8 @@ pub struct Trainer {
     /// The update count and the actor at the newest validation rounds, as many as the larger of
     /// `learner.validate_average_rounds` and `learner.final_average_rounds` (empty when both are 1).
     round_actors: VecDeque<(u64, Actor)>,
+    /// Prioritised replay: where each update's |TD errors| go (`None` with uniform replay).
+    priorities: Option<crate::priorities::PrioritySender>,
 }
 
 impl Trainer {
@@ -154,9 +156,17 @@ impl Trainer {
             started: Instant::now(),
             validator: None,
             round_actors: VecDeque::new(),
+            priorities: None,
         };
         trainer.report(false);
         trainer
+    }
+
+    /// Sends each update's |TD errors| to replay's priorities through `sender` (prioritised
+    /// replay; batches without keys send nothing).
+    pub fn with_priorities(mut self, sender: Option<crate::priorities::PrioritySender>) -> Self {
+        self.priorities = sender;
+        self
     }
 
     /// Validates the policy on `validator`'s schedule (see [`crate::validate`]).
@@ -324,7 +334,7 @@ impl Trainer {
     /// Counts a batch's episodes, then updates on its transitions unless a stop rule or a stop
     /// request came first.
     #[allow(clippy::manual_is_multiple_of)] // u64::is_multiple_of is newer than rust-version 1.85.
-    fn on_batch(&mut self, batch: proto::v1::SampleBatch, stop: &StopHandle) -> anyhow::Result<()> {
+    fn on_batch(&mut self, mut batch: proto::v1::SampleBatch, stop: &StopHandle) -> anyhow::Result<()> {
         self.inserts_total = self.inserts_total.max(batch.inserts_total);
         for episode in &batch.episodes {
             self.episodes += 1;
@@ -367,6 +377,12 @@ impl Trainer {
         let update_start = Instant::now();
         let report = self.agent.update(&self.minibatch);
         self.metrics.update_seconds.record(update_start.elapsed().as_secs_f64());
+        if let Some(sender) = self.priorities.as_ref() {
+            // decode_batch checked one key per row; the agent kept one |TD error| per row.
+            if !batch.key.is_empty() && self.agent.td_abs().len() == batch.key.len() {
+                sender.send(std::mem::take(&mut batch.key), self.agent.td_abs().to_vec());
+            }
+        }
         self.metrics.updates.increment(1);
         self.metrics.critic_loss.set(report.critic_loss as f64);
         self.metrics.actor_loss.set(report.actor_loss as f64);

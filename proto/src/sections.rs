@@ -247,6 +247,16 @@ pub struct ReplaySection {
     /// Where replay serves Prometheus metrics, `IP:port`. Empty = off (the default;
     /// `deploy/local.sh` assigns a port).
     pub metrics_address: String,
+    /// Prioritised replay's alpha, in [0, 1]: transitions are drawn in proportion to
+    /// `(|td error| + priority_epsilon)^alpha`, the learner sending each sampled row's TD error
+    /// back. 0 (the default) is uniform sampling with no priorities kept.
+    pub priority_exponent: f64,
+    /// Prioritised replay's beta, in [0, 1]: the critic loss weighs each row by
+    /// `(N P(i))^-beta` over the batch's largest (0 = no correction). Unused when
+    /// `priority_exponent` is 0.
+    pub importance_exponent: f64,
+    /// Added to |td error| so that no transition's probability is 0, in [1e-9, 1000].
+    pub priority_epsilon: f64,
 }
 
 impl Default for ReplaySection {
@@ -263,6 +273,9 @@ impl Default for ReplaySection {
             episode_queue_max: 10_000,
             wait_timeout_ms: 100,
             metrics_address: String::new(),
+            priority_exponent: 0.0,
+            importance_exponent: 0.4,
+            priority_epsilon: 1e-3,
         }
     }
 }
@@ -280,6 +293,9 @@ impl ReplaySection {
         range_u64("replay.slice_len_max", self.slice_len_max as u64, 1, 1 << 16)?;
         range_u64("replay.episode_queue_max", self.episode_queue_max as u64, 1, 1_000_000)?;
         range_u64("replay.wait_timeout_ms", self.wait_timeout_ms, 1, 10_000)?;
+        range_f64("replay.priority_exponent", self.priority_exponent, 0.0, 1.0)?;
+        range_f64("replay.importance_exponent", self.importance_exponent, 0.0, 1.0)?;
+        range_f64("replay.priority_epsilon", self.priority_epsilon, 1e-9, 1000.0)?;
         metrics_address("replay.metrics_address", &self.metrics_address).map(|_| ())
     }
 

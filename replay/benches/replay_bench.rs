@@ -62,6 +62,7 @@ fn section() -> ReplaySection {
         episode_queue_max: 1_000,
         wait_timeout_ms: 100,
         metrics_address: String::new(),
+        ..ReplaySection::default()
     }
 }
 
@@ -202,6 +203,38 @@ fn store_insert(records: &[Transition]) -> f64 {
     median(rates)
 }
 
+/// The store alone, uniform against prioritised (`priority_exponent` 0.6), interleaved per
+/// repeat: inserts (slices of 64) and the learner's loop (a batch of 100, then with priorities
+/// that batch's 100 |TD errors| back). Returns per-repeat (uniform, prioritised) rates.
+fn store_uniform_vs_prioritized(records: &[Transition]) -> Vec<[f64; 4]> {
+    const BATCHES: usize = 5_000;
+    let mut out = Vec::new();
+    for _ in 0..REPEATS {
+        let mut row = [0.0; 4];
+        for (i, alpha) in [0.0, 0.6].into_iter().enumerate() {
+            let store = ReplayStore::new(&ReplaySection { priority_exponent: alpha, ..section() }, 1, 16);
+            let start = Instant::now();
+            for slice in records.chunks(SLICE) {
+                store.insert(slice);
+            }
+            row[i] = records.len() as f64 / start.elapsed().as_secs_f64();
+            let td: Vec<f32> = (0..100).map(|j| (j as f32 * 0.37).sin().abs()).collect();
+            let start = Instant::now();
+            for _ in 0..BATCHES {
+                let replay::store::SampleOutcome::Batch(batch) = store.sample(100, Duration::from_secs(1)) else {
+                    panic!("no batch")
+                };
+                if alpha > 0.0 {
+                    store.update_priorities(&batch.key, &td).unwrap();
+                }
+            }
+            row[2 + i] = (BATCHES * 100) as f64 / start.elapsed().as_secs_f64();
+        }
+        out.push(row);
+    }
+    out
+}
+
 /// Child mode: publish `count` records as actor `actor_id` on `prefix`, slices of 64, as fast as
 /// possible.
 fn publisher_process(prefix: &str, count: u64, actor_id: u32) {
@@ -283,6 +316,16 @@ fn main() {
     let records: Vec<Transition> = (0..200_000u64).map(record).collect();
     let direct = store_insert(&records);
     println!("BENCH insert_store_direct_transitions_per_s {direct:.0}");
+    let pairs = store_uniform_vs_prioritized(&records);
+    let column = |i: usize| median(pairs.iter().map(|r| r[i]).collect());
+    let ratio = |a: usize, b: usize| median(pairs.iter().map(|r| r[a] / r[b]).collect());
+    // Fresh stores (first touch of the ring's pages), so compare these two with each other.
+    println!("BENCH insert_store_fresh_uniform_transitions_per_s {:.0}", column(0));
+    println!("BENCH insert_store_fresh_prioritized_transitions_per_s {:.0}", column(1));
+    println!("BENCH insert_store_prioritized_over_uniform_ratio {:.2}", ratio(1, 0));
+    println!("BENCH sample_store_uniform_rows_per_s {:.0}", column(2));
+    println!("BENCH sample_and_update_store_prioritized_rows_per_s {:.0}", column(3));
+    println!("BENCH sample_store_prioritized_over_uniform_ratio {:.2}", ratio(3, 2));
     let iceoryx2 = iceoryx2_insert(&records);
     let runtime = tokio::runtime::Builder::new_multi_thread().enable_all().build().unwrap();
     let (sample, grpc_insert) = runtime.block_on(grpc_benches(&records));

@@ -1,15 +1,18 @@
 //! The replay server: transitions arrive over iceoryx2 shared memory (or the gRPC Insert stream),
-//! are validated and stored in a preallocated ring, and are served as uniform, rate-limited
-//! minibatches over the gRPC `Replay` service.
+//! are validated and stored in a preallocated ring, and are served as rate-limited minibatches
+//! (uniform, or prioritised by the learner's TD errors) over the gRPC `Replay` service.
 //!
 //! - [`store`]: the [`Ring`](store::Ring), the [`RateLimiter`](store::RateLimiter) and the shared
 //!   [`ReplayStore`](store::ReplayStore).
+//! - [`priority`]: prioritised replay's sum tree and importance weights
+//!   (`replay.priority_exponent` above 0).
 //! - `receive`: the iceoryx2 receive thread.
 //! - [`service`]: the tonic service.
 //! - [`metrics`]: the Prometheus metrics (copied from the store's counters).
 //! - [`serve`] / [`run`]: wires them together until the shutdown future completes.
 
 pub mod metrics;
+pub mod priority;
 mod receive;
 pub use receive::spawn as spawn_receiver;
 pub mod service;

@@ -36,6 +36,8 @@ pub const EPISODES_TOTAL: &str = "explore_replay_episodes_total";
 pub const EPISODES_REJECTED_TOTAL: &str = "explore_replay_episodes_rejected_total";
 /// Episode summaries dropped because the learner had not collected them (queue full).
 pub const EPISODES_DROPPED_TOTAL: &str = "explore_replay_episodes_dropped_total";
+/// Prioritised replay: priorities set from the learner's TD errors, by outcome.
+pub const PRIORITY_UPDATES_TOTAL: &str = "explore_replay_priority_updates_total";
 /// Actor ids seen.
 pub const ACTORS: &str = "explore_replay_actors";
 /// Time one sampling attempt waited for the rate limiter, seconds, histogram.
@@ -72,6 +74,8 @@ pub struct ReplayMetrics {
     episodes: Counter,
     episodes_rejected: Counter,
     episodes_dropped: Counter,
+    priority_applied: Counter,
+    priority_stale: Counter,
 }
 
 impl ReplayMetrics {
@@ -92,6 +96,10 @@ impl ReplayMetrics {
         describe_counter!(EPISODES_TOTAL, "Episode summaries received.");
         describe_counter!(EPISODES_REJECTED_TOTAL, "Episode summaries refused by the record check.");
         describe_counter!(EPISODES_DROPPED_TOTAL, "Episode summaries dropped from the full queue, uncollected.");
+        describe_counter!(
+            PRIORITY_UPDATES_TOTAL,
+            "Prioritised replay: TD errors received from the learner, applied or stale (transition overwritten)."
+        );
         describe_histogram!(
             RATE_LIMIT_WAIT_SECONDS,
             Unit::Seconds,
@@ -111,6 +119,8 @@ impl ReplayMetrics {
             episodes: counter!(EPISODES_TOTAL),
             episodes_rejected: counter!(EPISODES_REJECTED_TOTAL),
             episodes_dropped: counter!(EPISODES_DROPPED_TOTAL),
+            priority_applied: counter!(PRIORITY_UPDATES_TOTAL, "outcome" => "applied"),
+            priority_stale: counter!(PRIORITY_UPDATES_TOTAL, "outcome" => "stale"),
         }
     }
 
@@ -129,5 +139,7 @@ impl ReplayMetrics {
         self.episodes.absolute(s.episodes_total);
         self.episodes_rejected.absolute(s.episodes_rejected_total);
         self.episodes_dropped.absolute(s.episodes_dropped_total);
+        self.priority_applied.absolute(s.priority_updates_total);
+        self.priority_stale.absolute(s.priority_updates_stale_total);
     }
 }

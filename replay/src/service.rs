@@ -1,7 +1,7 @@
 //! The gRPC `Replay` service: the Sample stream (a producer per stream filling a bounded
 //! channel), Stats, and the Insert client stream.
 
-use crate::store::{ReplayStore, SampleOutcome, BATCH_SIZE_MAX};
+use crate::store::{PriorityError, ReplayStore, SampleOutcome, BATCH_SIZE_MAX};
 use proto::records::{Transition, RECORD_SIZE_BYTES};
 use proto::sections::ReplaySection;
 use proto::v1;
@@ -156,5 +156,22 @@ impl v1::replay_server::Replay for ReplayService {
             }
         }
         Ok(Response::new(ack))
+    }
+
+    async fn update_priorities(
+        &self,
+        request: Request<v1::PriorityUpdate>,
+    ) -> Result<Response<v1::PriorityAck>, Status> {
+        let update = request.into_inner();
+        let store = self.store.clone();
+        // The tree update is O(keys x log capacity) under the store's lock: off the async workers.
+        let count = tokio::task::spawn_blocking(move || store.update_priorities(&update.key, &update.td_abs))
+            .await
+            .map_err(|e| Status::internal(format!("priority update failed: {e}")))?;
+        match count {
+            Ok(count) => Ok(Response::new(v1::PriorityAck { applied: count.applied, stale: count.stale })),
+            Err(error @ PriorityError::Uniform) => Err(Status::failed_precondition(error.to_string())),
+            Err(error) => Err(Status::invalid_argument(error.to_string())),
+        }
     }
 }

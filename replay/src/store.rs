@@ -1,6 +1,7 @@
 //! Storage and sampling: the preallocated [`Ring`], the sample-to-insert [`RateLimiter`], and the
 //! [`ReplayStore`] that the receive thread inserts into and the gRPC samplers draw from.
 
+use crate::priority::{Prioritization, SumTree};
 use proto::records::{end_reason_name, EpisodeSummary, RecordError, Transition, ACTION_DIM};
 use proto::sections::ReplaySection;
 use proto::v1;
@@ -184,12 +185,29 @@ pub struct ReplaySummary {
     /// Times a tracked actor's sequence went back (the actor process restarted).
     pub actor_restarts_total: u64,
     pub actors_untracked_total: u64,
+    /// Prioritised replay: priorities set from the learner's TD errors.
+    pub priority_updates_total: u64,
+    /// Prioritised replay: TD errors for keys no longer held (overwritten) or never issued.
+    pub priority_updates_stale_total: u64,
     pub obs_dim: u32,
     pub actors: Vec<ActorTrack>,
 }
 
+/// Prioritised replay's state: one leaf per ring slot.
+struct Priorities {
+    tree: SumTree,
+    settings: Prioritization,
+    /// The largest leaf value set so far: what a new transition gets, so that it is drawn
+    /// at least once soon (Schaul et al.).
+    max_leaf: f64,
+}
+
 struct State {
     ring: Ring<Transition>,
+    /// `Some` with `replay.priority_exponent` above 0.
+    priorities: Option<Priorities>,
+    priority_updates_total: u64,
+    priority_updates_stale_total: u64,
     rng: ChaCha8Rng,
     inserts_total: u64,
     samples_total: u64,
@@ -231,6 +249,36 @@ pub struct ReplayStore {
 
 /// Largest `SampleRequest::batch_size`, rows.
 pub const BATCH_SIZE_MAX: u32 = 65_536;
+/// Most keys in one `UpdatePriorities` call.
+pub const PRIORITY_UPDATE_MAX: usize = 1 << 20;
+
+/// Why a priority update was refused.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum PriorityError {
+    /// `replay.priority_exponent` is 0: nothing to update.
+    #[error("replay samples uniformly (replay.priority_exponent = 0): no priorities to update")]
+    Uniform,
+    /// The key and TD-error columns differ in length.
+    #[error("{keys} keys but {td} TD errors")]
+    Lengths {
+        /// Keys sent.
+        keys: usize,
+        /// TD errors sent.
+        td: usize,
+    },
+    /// More keys than [`PRIORITY_UPDATE_MAX`].
+    #[error("{0} keys in one update, at most {PRIORITY_UPDATE_MAX}")]
+    TooMany(usize),
+}
+
+/// What a priority update applied.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct PriorityCount {
+    /// Priorities set.
+    pub applied: u64,
+    /// Keys whose transition is no longer held (or was never stored).
+    pub stale: u64,
+}
 
 fn extend_f32_le(out: &mut Vec<u8>, values: &[f32]) {
     #[cfg(target_endian = "little")]
@@ -265,8 +313,20 @@ impl ReplayStore {
     /// An empty store sized from `[replay]`; the sampling stream is seeded with `seed`.
     /// `actors_tracked_max` bounds the per-actor table.
     pub fn new(replay: &ReplaySection, seed: u64, actors_tracked_max: usize) -> Self {
+        let priorities = (replay.priority_exponent > 0.0).then(|| Priorities {
+            tree: SumTree::new(replay.capacity as usize),
+            settings: Prioritization {
+                alpha: replay.priority_exponent,
+                beta: replay.importance_exponent,
+                epsilon: replay.priority_epsilon,
+            },
+            max_leaf: 1.0,
+        });
         let state = State {
             ring: Ring::with_capacity(replay.capacity as usize),
+            priorities,
+            priority_updates_total: 0,
+            priority_updates_stale_total: 0,
             rng: ChaCha8Rng::seed_from_u64(seed),
             inserts_total: 0,
             samples_total: 0,
@@ -353,6 +413,13 @@ impl ReplayStore {
         } else {
             for record in records {
                 self.insert_one(state, record, record.validate(), &mut count);
+            }
+        }
+        if let Some(p) = state.priorities.as_mut() {
+            // Accepted records went into the ring in order: insert k sits in slot k % capacity.
+            let capacity = state.ring.capacity() as u64;
+            for key in state.inserts_total..state.inserts_total + count.accepted {
+                p.tree.set((key % capacity) as usize, p.max_leaf);
             }
         }
         state.inserts_total += count.accepted;
@@ -504,8 +571,45 @@ impl ReplayStore {
         (state, outcome)
     }
 
-    /// Draws a uniform batch of `n` (with replacement) once the rate limiter allows it, waiting
-    /// at most `timeout`. The batch carries the episode summaries queued since the last batch.
+    /// Whether batches are drawn by priority (`replay.priority_exponent` above 0).
+    pub fn is_prioritized(&self) -> bool {
+        self.lock().priorities.is_some()
+    }
+
+    /// Sets the priorities of sampled rows from the learner's |TD errors|, by the keys their
+    /// batch carried. Keys of transitions overwritten since (or never stored) are counted as
+    /// stale and skipped; a non-finite TD error counts as 0.
+    pub fn update_priorities(&self, keys: &[u64], td_abs: &[f32]) -> Result<PriorityCount, PriorityError> {
+        if keys.len() != td_abs.len() {
+            return Err(PriorityError::Lengths { keys: keys.len(), td: td_abs.len() });
+        }
+        if keys.len() > PRIORITY_UPDATE_MAX {
+            return Err(PriorityError::TooMany(keys.len()));
+        }
+        let mut state = self.lock();
+        let state = &mut *state;
+        let (inserts, capacity) = (state.inserts_total, state.ring.capacity() as u64);
+        let Some(p) = state.priorities.as_mut() else { return Err(PriorityError::Uniform) };
+        let mut count = PriorityCount::default();
+        for (&key, &td) in keys.iter().zip(td_abs) {
+            if key >= inserts || inserts - key > capacity {
+                count.stale += 1;
+                continue;
+            }
+            let leaf = p.settings.leaf_value(td as f64);
+            p.max_leaf = p.max_leaf.max(leaf);
+            p.tree.set((key % capacity) as usize, leaf);
+            count.applied += 1;
+        }
+        state.priority_updates_total += count.applied;
+        state.priority_updates_stale_total += count.stale;
+        Ok(count)
+    }
+
+    /// Draws a batch of `n` (with replacement) once the rate limiter allows it, waiting at most
+    /// `timeout`: uniformly, or by priority (stratified: one draw in each of `n` equal slices of
+    /// the total, with keys and importance weights). The batch carries the episode summaries
+    /// queued since the last batch.
     pub fn sample(&self, n: u32, timeout: Duration) -> SampleOutcome {
         assert!(n > 0 && n <= BATCH_SIZE_MAX);
         let (mut state, outcome) = self.wait_allowed(self.lock(), n as u64, timeout);
@@ -524,8 +628,25 @@ impl ReplayStore {
         let mut reward = Vec::with_capacity(rows * 4);
         let mut terminal = Vec::with_capacity(rows);
         let mut policy_version = Vec::with_capacity(rows);
-        for _ in 0..rows {
-            let record = state.ring.get(state.rng.random_range(0..len));
+        let mut keys = Vec::new();
+        let mut weight = Vec::new();
+        let capacity = state.ring.capacity() as u64;
+        let mut leaves = Vec::new();
+        for row in 0..rows {
+            let slot = match state.priorities.as_ref() {
+                None => state.rng.random_range(0..len),
+                Some(p) => {
+                    let slice = p.tree.total() / rows as f64;
+                    let slot = p.tree.find((row as f64 + state.rng.random::<f64>()) * slice);
+                    debug_assert!(slot < len, "leaves past the ring's length are 0");
+                    // The newest insert index k with k % capacity == slot.
+                    let newest = state.inserts_total - 1;
+                    keys.push(slot as u64 + (newest - slot as u64) / capacity * capacity);
+                    leaves.push(p.tree.get(slot));
+                    slot.min(len - 1)
+                }
+            };
+            let record = state.ring.get(slot);
             debug_assert_eq!(record.obs_dim as usize, dim);
             extend_f32_le(&mut obs, &record.obs[..dim]);
             extend_f32_le(&mut next_obs, &record.next_obs[..dim]);
@@ -533,6 +654,11 @@ impl ReplayStore {
             extend_f32_le(&mut reward, std::slice::from_ref(&record.reward));
             terminal.push(u8::from(record.is_terminal()));
             policy_version.push(record.policy_version);
+        }
+        if let Some(p) = state.priorities.as_ref() {
+            let mut weights = Vec::with_capacity(rows);
+            p.settings.weights(&leaves, p.tree.total(), len, &mut weights);
+            extend_f32_le(&mut weight, &weights);
         }
         state.samples_total += n as u64;
         state.batches_total += 1;
@@ -548,6 +674,8 @@ impl ReplayStore {
             policy_version,
             episodes: state.episodes.drain(..).collect(),
             inserts_total: state.inserts_total,
+            key: keys,
+            weight: weight.into(),
         }))
     }
 
@@ -600,6 +728,8 @@ impl ReplayStore {
             transitions_lost_total: state.transitions_lost_total,
             actor_restarts_total: state.actor_restarts_total,
             actors_untracked_total: state.actors_untracked_total,
+            priority_updates_total: state.priority_updates_total,
+            priority_updates_stale_total: state.priority_updates_stale_total,
             obs_dim: state.obs_dim.unwrap_or(0),
             actors,
         }

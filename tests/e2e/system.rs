@@ -61,6 +61,36 @@ fn a_tiny_run_trains_end_to_end_and_leaves_nothing_behind() {
 }
 
 #[test]
+fn prioritized_replay_takes_the_learners_td_errors_end_to_end() {
+    // replay.priority_exponent > 0: replay draws by priority and sends keys and weights, the
+    // learner sends each row's |TD error| back over UpdatePriorities.
+    let _machine = shared();
+    let dir = run_dir("prioritized");
+    let (replay_port, learner_port) = (free_port(), free_port());
+    let mut sets = tiny_sets(replay_port, learner_port);
+    sets.push("replay.priority_exponent=0.6".into());
+    sets.push("agent.minibatch_size=64".into());
+    let mut run = local_sh(&dir, 1, &sets, &["--no-metrics"]);
+    let status = run.child.wait().expect("local.sh ends");
+    let logs = |name: &str| std::fs::read_to_string(dir.join("logs").join(name)).unwrap_or_default();
+    assert!(status.success(), "local.sh failed: {status}\nlearner log:\n{}\nreplay log:\n{}", logs("learner.log"), logs("replay.log"));
+    let learner = json(&dir.join("learner-summary.json"));
+    let updates = learner["updates"].as_u64().unwrap();
+    assert!(updates > 0, "{learner}");
+    let replay = json(&dir.join("replay-summary.json"));
+    let applied = replay["priority_updates_total"].as_u64().unwrap();
+    let stale = replay["priority_updates_stale_total"].as_u64().unwrap();
+    // One |TD error| per sampled row: most of the learner's rows came back (the last calls may
+    // be cut off by the shutdown), none of them for an overwritten transition in this small run.
+    let rows = updates * 64;
+    let drawn = replay["samples_total"].as_u64().unwrap();
+    assert!(applied >= rows / 2 && applied <= drawn, "{applied} priorities for {rows} rows ({drawn} drawn): {replay}");
+    assert_eq!(stale, 0, "{replay}");
+    assert!(!logs("learner.log").contains("sending priorities to replay failed"), "{}", logs("learner.log"));
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+#[test]
 fn a_bad_config_fails_the_start_with_the_processes_error() {
     let _machine = shared();
     for (name, bad, needle) in [

@@ -416,3 +416,46 @@ fn n_step_targets_bootstrap_with_gamma_to_the_n() {
     assert!(AgentConfig { n_step: 0, ..one.clone() }.validate().is_err());
     assert!(AgentConfig { n_step: 65, ..one }.validate().is_err());
 }
+
+/// Prioritised replay: importance weights scale each row's squared TD error in the critic loss
+/// (weight 1 everywhere is the paper's update, bit for bit), and the update keeps each row's
+/// |y - Q(s, a)| from before the step.
+#[test]
+fn importance_weights_scale_the_critic_loss_and_the_update_keeps_td_errors() {
+    let config = small_config(4);
+    let plain = random_minibatch(&config, 32, 21);
+    let mut ones = plain.clone();
+    ones.weight = vec![1.0; plain.len()];
+    let mut weighted_agent = Agent::new(&config, &NoiseConfig::default()).unwrap();
+    let mut plain_agent = Agent::new(&config, &NoiseConfig::default()).unwrap();
+    for _ in 0..5 {
+        weighted_agent.update(&ones);
+        plain_agent.update(&plain);
+        assert!(plain_agent.td_abs().is_empty(), "no TD errors kept without weights");
+        assert_eq!(weighted_agent.td_abs().len(), plain.len());
+    }
+    assert_eq!(parameters(weighted_agent.critic()), parameters(plain_agent.critic()));
+    assert_eq!(parameters(weighted_agent.actor()), parameters(plain_agent.actor()));
+
+    // Uneven weights: the loss is 1/N sum w_i td_i^2 with td_i = y_i - Q(s_i, a_i) before the step.
+    let mut agent = Agent::new(&config, &NoiseConfig::default()).unwrap();
+    let mut batch = random_minibatch(&config, 32, 22);
+    batch.weight = (0..batch.len()).map(|i| 0.05 + (i % 4) as f32 * 0.3).collect();
+    let targets = agent.bellman_targets(&batch);
+    let q = agent.q_values(&batch.obs, &batch.action, batch.len());
+    let report = agent.update(&batch);
+    let td = agent.td_abs();
+    let mut expected_loss = 0.0f64;
+    for i in 0..batch.len() {
+        let expected = (targets[i] - q[i]).abs();
+        assert!((td[i] - expected).abs() < 1e-5, "row {i}: |td| {} != {expected}", td[i]);
+        expected_loss += (batch.weight[i] * td[i] * td[i]) as f64 / batch.len() as f64;
+    }
+    assert!(
+        (report.critic_loss as f64 - expected_loss).abs() < 1e-5 * expected_loss.max(1.0),
+        "{} != {expected_loss}",
+        report.critic_loss
+    );
+    let unweighted: f64 = td.iter().map(|&t| (t * t) as f64).sum::<f64>() / batch.len() as f64;
+    assert!((report.critic_loss as f64 - unweighted).abs() > 1e-3 * unweighted, "the weights changed the loss");
+}

@@ -87,6 +87,33 @@ fn wrong_lengths_dimensions_and_values_are_errors() {
 }
 
 #[test]
+fn prioritized_batches_carry_a_key_and_a_weight_in_0_1_per_row() {
+    let mut source = minibatch(3);
+    source.weight = vec![1.0, 0.25, 0.5];
+    let wire = encode_batch(&source, 4, 2);
+    let mut out = Minibatch::with_capacity(8, 4, 2);
+    assert_eq!(decode_batch(&wire, 4, 2, 8, &mut out), Ok(()));
+    assert_eq!(out, source);
+    let refused = |edit: &dyn Fn(&mut proto::v1::SampleBatch), expected: BatchError| {
+        let mut bad = wire.clone();
+        edit(&mut bad);
+        let mut out = Minibatch::with_capacity(8, 4, 2);
+        assert_eq!(decode_batch(&bad, 4, 2, 8, &mut out), Err(expected));
+        assert!(out.is_empty(), "a refused batch leaves the minibatch empty");
+    };
+    refused(&|b| b.key.pop().map(drop).unwrap(), BatchError::Length { column: "key", count: 3, expected: 24, found: 16 });
+    refused(&|b| b.key.clear(), BatchError::Length { column: "key", count: 3, expected: 24, found: 0 });
+    refused(
+        &|b| b.weight = bytes::Bytes::from(vec![0u8; 8]),
+        BatchError::Length { column: "weight", count: 3, expected: 12, found: 8 },
+    );
+    let with_weights = |w: [f32; 3]| -> bytes::Bytes { w.iter().flat_map(|v| v.to_le_bytes()).collect::<Vec<u8>>().into() };
+    refused(&|b| b.weight = with_weights([1.0, 0.0, 0.5]), BatchError::Weight { row: 1 });
+    refused(&|b| b.weight = with_weights([1.0, 0.5, 1.5]), BatchError::Weight { row: 2 });
+    refused(&|b| b.weight = with_weights([f32::NAN, 0.5, 1.0]), BatchError::NonFinite { column: "weight", row: 0 });
+}
+
+#[test]
 fn stop_rules_follow_the_paper() {
     let learner = LearnerSection {
         episode_budget: 10,

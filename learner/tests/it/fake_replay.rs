@@ -50,6 +50,7 @@ fn batch(index: u64, count: u32, obs_dim: u32, episodes: Vec<EpisodeSummary>) ->
         policy_version: vec![0; rows],
         episodes,
         inserts_total: 1000 + index * 10,
+        ..Default::default()
     }
 }
 
@@ -106,6 +107,13 @@ impl Replay for FakeReplay {
 
     async fn insert(&self, _request: Request<Streaming<TransitionBatch>>) -> Result<Response<InsertAck>, Status> {
         Err(Status::unimplemented("the fake replay takes no inserts"))
+    }
+
+    async fn update_priorities(
+        &self,
+        _request: Request<proto::v1::PriorityUpdate>,
+    ) -> Result<Response<proto::v1::PriorityAck>, Status> {
+        Err(Status::failed_precondition("the fake replay samples uniformly"))
     }
 }
 

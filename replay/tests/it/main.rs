@@ -9,7 +9,7 @@ use proto::records::{EpisodeSummary, Transition, END_BUMPED, END_EXPLORED, FLAG_
 use proto::sections::{ReplaySection, RunSection};
 use proto::services::{self, Limits};
 use proto::v1;
-use replay::store::{RateLimiter, ReplayStore, Ring, WaitOutcome};
+use replay::store::{PriorityError, RateLimiter, ReplayStore, Ring, SampleOutcome, WaitOutcome};
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicU32, Ordering};
 use std::sync::Arc;
@@ -64,6 +64,7 @@ fn small_replay() -> ReplaySection {
         episode_queue_max: 100,
         wait_timeout_ms: 20,
         metrics_address: String::new(),
+        ..ReplaySection::default()
     }
 }
 
@@ -194,6 +195,74 @@ fn store_counts_rejects_and_tracks_actors() {
     // Sequence numbers never stored: the three refused records and the two missing ones.
     assert_eq!(summary.transitions_lost_total, 5);
     assert_eq!(summary.actor_restarts_total, 0);
+}
+
+fn draw(store: &ReplayStore, n: u32) -> v1::SampleBatch {
+    match store.sample(n, Duration::from_secs(1)) {
+        SampleOutcome::Batch(batch) => *batch,
+        other => panic!("no batch: {other:?}"),
+    }
+}
+
+/// The record index each row of `batch` came from (its reward names it).
+fn sources(batch: &v1::SampleBatch) -> Vec<u64> {
+    f32s(&batch.reward).iter().map(|&r| (r * 2.0) as u64).collect()
+}
+
+#[test]
+fn prioritized_store_draws_by_td_error_weights_the_rows_and_skips_stale_keys() {
+    let uniform = ReplayStore::new(&small_replay(), 1, 4);
+    uniform.insert(&(0..20).map(|i| record(i, 1)).collect::<Vec<_>>());
+    let batch = draw(&uniform, 8);
+    assert!(batch.key.is_empty() && batch.weight.is_empty(), "uniform batches carry no keys or weights");
+    assert!(!uniform.is_prioritized());
+    assert_eq!(uniform.update_priorities(&[1], &[1.0]), Err(PriorityError::Uniform));
+
+    let replay = ReplaySection { priority_exponent: 1.0, importance_exponent: 0.5, priority_epsilon: 1e-3, ..small_replay() };
+    let store = ReplayStore::new(&replay, 1, 4);
+    assert!(store.is_prioritized());
+    store.insert(&(0..100).map(|i| record(i, 1)).collect::<Vec<_>>());
+    // New transitions share the largest priority so far: equal weights, keys = insert index.
+    let batch = draw(&store, 100);
+    assert_eq!(batch.key, sources(&batch));
+    assert!(f32s(&batch.weight).iter().all(|&w| w == 1.0), "{:?}", f32s(&batch.weight));
+
+    // Record 7 gets |td| 99, the others 1: leaves 99.001 against 99 x 1.001, so P(7) = 0.4998.
+    let keys: Vec<u64> = (0..100).collect();
+    let td: Vec<f32> = keys.iter().map(|&k| if k == 7 { 99.0 } else { 1.0 }).collect();
+    let count = store.update_priorities(&keys, &td).unwrap();
+    assert_eq!((count.applied, count.stale), (100, 0));
+    let (mut sevens, mut rows) = (0, 0);
+    for _ in 0..10 {
+        let batch = draw(&store, 100);
+        let weight = f32s(&batch.weight);
+        assert_eq!(batch.key, sources(&batch));
+        for (&source, &w) in sources(&batch).iter().zip(&weight) {
+            rows += 1;
+            if source == 7 {
+                sevens += 1;
+                // (N P)^-0.5 over the batch's largest (an other row's): sqrt(1.001 / 99.001).
+                assert!((w as f64 - (1.001f64 / 99.001).sqrt()).abs() < 1e-5, "weight {w}");
+            } else {
+                assert_eq!(w, 1.0);
+            }
+        }
+    }
+    // Stratified draws: one in each hundredth of the total, so 49-51 of every 100 rows.
+    assert!((480..=520).contains(&sevens), "{sevens} of {rows} rows from record 7, expected about half");
+
+    // 1,000 more inserts wrap the ring: keys 0..100 are overwritten, new keys name new records.
+    for chunk in (100..1100).collect::<Vec<u64>>().chunks(50) {
+        store.insert(&chunk.iter().map(|&i| record(i, 1)).collect::<Vec<_>>());
+    }
+    let batch = draw(&store, 64);
+    assert_eq!(batch.key, sources(&batch));
+    assert!(batch.key.iter().all(|&k| (100..1100).contains(&k)), "{:?}", batch.key);
+    let count = store.update_priorities(&[50, 1099, 5000], &[3.0, f32::NAN, 1.0]).unwrap();
+    assert_eq!((count.applied, count.stale), (1, 2), "50 was overwritten, 5000 never stored");
+    let summary = store.summary();
+    assert_eq!((summary.priority_updates_total, summary.priority_updates_stale_total), (101, 2));
+    assert_eq!(store.update_priorities(&[1, 2], &[1.0]), Err(PriorityError::Lengths { keys: 2, td: 1 }));
 }
 
 #[test]
@@ -469,6 +538,11 @@ async fn grpc_insert_is_validated_and_counted() {
     assert_eq!(status.code(), tonic::Code::InvalidArgument);
     let status = client.sample(v1::SampleRequest { batch_size: 65_537, prefetch: 1 }).await.unwrap_err();
     assert_eq!(status.code(), tonic::Code::InvalidArgument);
+    // Priorities for a uniform replay are refused, naming the setting.
+    let update = v1::PriorityUpdate { key: vec![1], td_abs: vec![0.5] };
+    let status = client.update_priorities(update).await.unwrap_err();
+    assert_eq!(status.code(), tonic::Code::FailedPrecondition);
+    assert!(status.message().contains("replay.priority_exponent"), "{}", status.message());
     let summary = server.stop().await;
     assert_eq!(summary.inserts_total, 98);
     let _ = std::fs::remove_dir_all(&run_dir);
