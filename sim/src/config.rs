@@ -253,6 +253,12 @@ pub struct RewardConfig {
     /// (v / v_max) x (|w| / w_max): a turn made on the spot costs no metres, the same turn made
     /// driving costs the arc (paper: 0).
     pub arc_penalty: f64,
+    /// Penalty per period of driving at full v away from the path: scaled by (v / v_max) x
+    /// (1 - cos b), b the bearing to the path point the frontier features showed when the step
+    /// began (needs `observation.frontier`; paper: 0). Driving along the path costs nothing;
+    /// driving at 90 degrees to it, the full penalty: turning to face the path first saves the
+    /// metres the oblique approach drives.
+    pub heading_penalty: f64,
 }
 
 /// Where an episode starts.
@@ -344,6 +350,7 @@ impl Default for RewardConfig {
             clearance_from: ClearanceFrom::Scan,
             frontier_progress: 0.0,
             arc_penalty: 0.0,
+            heading_penalty: 0.0,
         }
     }
 }
@@ -541,8 +548,12 @@ impl SimConfig {
         c.range("reward.clearance_penalty", rw.clearance_penalty, 0.0, 1.0e6);
         c.range("reward.frontier_progress", rw.frontier_progress, 0.0, 1.0e6);
         c.range("reward.arc_penalty", rw.arc_penalty, 0.0, 1.0e6);
+        c.range("reward.heading_penalty", rw.heading_penalty, 0.0, 1.0e6);
         if rw.frontier_progress > 0.0 && !self.observation.frontier {
             c.fail("reward.frontier_progress", "needs observation.frontier = true".into());
+        }
+        if rw.heading_penalty > 0.0 && !self.observation.frontier {
+            c.fail("reward.heading_penalty", "needs observation.frontier = true".into());
         }
         let ob = &self.observation;
         c.range("observation.planning_cell_m", ob.planning_cell_m, w.resolution_m, 2.0);

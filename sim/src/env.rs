@@ -470,6 +470,8 @@ impl Env {
         let w = (action[1] as f64).clamp(-robot.w_max_radps, robot.w_max_radps);
         self.set_previous_action(v, w);
         let v = if self.config.robot.safety_margin_m > 0.0 { self.safe_speed(v, w) } else { v };
+        // cos of the bearing to the path point the policy saw (1 without a frontier).
+        let heading_cos = self.frontier_observation().map_or(1.0, |f| f[1] as f64);
         let robot = &self.config.robot;
         let before = self.pose;
         let motion = drive(&mut self.pose, v, w, robot.step_s, self.substeps, &self.world.truth, &self.world.collision);
@@ -504,6 +506,10 @@ impl Env {
             let robot = &self.config.robot;
             let (v_max, w_max) = (robot.v_max_mps.abs().max(1e-9), robot.w_max_radps.abs().max(1e-9));
             reward -= r.arc_penalty * (v / v_max).abs() * (w / w_max).abs();
+        }
+        if r.heading_penalty > 0.0 {
+            let v_max = self.config.robot.v_max_mps.abs().max(1e-9);
+            reward -= r.heading_penalty * (v / v_max).abs() * (1.0 - heading_cos);
         }
         if r.clearance_m > 0.0 {
             let clearance_m = match r.clearance_from {

@@ -265,6 +265,39 @@ fn arc_penalty_charges_turning_while_driving_in_proportion() {
 }
 
 #[test]
+fn heading_penalty_charges_driving_away_from_the_path_the_features_showed() {
+    let mut config = SimConfig::default();
+    config.observation.frontier = true;
+    config.reward = sim::config::RewardConfig { f_explored: 0.0, ..config.reward };
+    let mut charged = config.clone();
+    charged.reward.heading_penalty = 0.5;
+    let v_max = config.robot.v_max_mps as f32;
+    // The same actions from the same starts, with and without the penalty: the rewards differ by
+    // 0.5 x (v / v_max) x (1 - cos b), b the bearing the features showed before the step.
+    let mut largest = 0.0f64;
+    for theta in [0.0, 1.0, 2.0, 3.0, -1.5] {
+        for v in [v_max, 0.5 * v_max, 0.0] {
+            let mut plain = Env::with_map(&config, open_room(8.0, 8.0));
+            let mut with = Env::with_map(&charged, open_room(8.0, 8.0));
+            let start = Start::Pose(sim::robot::pose(2.0, 2.0, theta));
+            plain.reset(1, &start).unwrap();
+            with.reset(1, &start).unwrap();
+            let cos = with.frontier_observation().unwrap()[1] as f64;
+            let expected = 0.5 * (v / v_max) as f64 * (1.0 - cos);
+            let a = plain.step([v, 0.1]).unwrap().reward;
+            let b = with.step([v, 0.1]).unwrap().reward;
+            assert!((a - b - expected).abs() < 1e-6, "theta {theta} v {v}: {a} vs {b}, expected {expected}");
+            largest = largest.max(expected);
+        }
+    }
+    assert!(largest > 0.25, "some start faces away from the path: {largest}");
+    let mut bad = charged.clone();
+    bad.observation.frontier = false;
+    let error = bad.validate("run.toml").unwrap_err().to_string();
+    assert!(error.contains("reward.heading_penalty") && error.contains("observation.frontier"), "{error}");
+}
+
+#[test]
 fn previous_action_features_carry_the_last_command() {
     let mut config = SimConfig::default();
     config.observation.frontier = true;
