@@ -247,6 +247,11 @@ impl Agent {
         &self.td_abs
     }
 
+    /// [`Agent::td_abs`], moved out (left empty): for sending without a copy.
+    pub fn take_td_abs(&mut self) -> Vec<f32> {
+        std::mem::take(&mut self.td_abs)
+    }
+
     /// Updates done so far.
     pub fn update_count(&self) -> u64 {
         self.update_count

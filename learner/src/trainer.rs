@@ -380,7 +380,7 @@ impl Trainer {
         if let Some(sender) = self.priorities.as_ref() {
             // decode_batch checked one key per row; the agent kept one |TD error| per row.
             if !batch.key.is_empty() && self.agent.td_abs().len() == batch.key.len() {
-                sender.send(std::mem::take(&mut batch.key), self.agent.td_abs().to_vec());
+                sender.send(std::mem::take(&mut batch.key), self.agent.take_td_abs());
             }
         }
         self.metrics.updates.increment(1);

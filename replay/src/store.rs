@@ -628,22 +628,25 @@ impl ReplayStore {
         let mut reward = Vec::with_capacity(rows * 4);
         let mut terminal = Vec::with_capacity(rows);
         let mut policy_version = Vec::with_capacity(rows);
-        let mut keys = Vec::new();
-        let mut weight = Vec::new();
+        let prioritized_rows = if state.priorities.is_some() { rows } else { 0 };
+        let mut keys = Vec::with_capacity(prioritized_rows);
+        let mut leaves = Vec::with_capacity(prioritized_rows);
+        let mut weight = Vec::with_capacity(prioritized_rows * 4);
         let capacity = state.ring.capacity() as u64;
-        let mut leaves = Vec::new();
+        // Stratified: row i draws from the i-th of `rows` equal slices of the priority total.
+        let slice = state.priorities.as_ref().map_or(0.0, |p| p.tree.total() / rows as f64);
         for row in 0..rows {
             let slot = match state.priorities.as_ref() {
                 None => state.rng.random_range(0..len),
                 Some(p) => {
-                    let slice = p.tree.total() / rows as f64;
-                    let slot = p.tree.find((row as f64 + state.rng.random::<f64>()) * slice);
-                    debug_assert!(slot < len, "leaves past the ring's length are 0");
+                    let found = p.tree.find((row as f64 + state.rng.random::<f64>()) * slice);
+                    debug_assert!(found < len, "leaves past the ring's length are 0");
+                    let slot = found.min(len - 1);
                     // The newest insert index k with k % capacity == slot.
                     let newest = state.inserts_total - 1;
                     keys.push(slot as u64 + (newest - slot as u64) / capacity * capacity);
                     leaves.push(p.tree.get(slot));
-                    slot.min(len - 1)
+                    slot
                 }
             };
             let record = state.ring.get(slot);
