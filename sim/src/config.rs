@@ -77,6 +77,9 @@ pub struct ObservationConfig {
     /// (steps; 0 = never). Turning on the spot to face a frontier takes at most 8 steps at the
     /// default w_max.
     pub frontier_stall_steps: u32,
+    /// A dropped frontier takes the planning cells within this many cells of it (Chebyshev)
+    /// with it: 1 drops a 3 x 3 block, 2 a 5 x 5 block as the frontier explorer does.
+    pub frontier_drop_radius_cells: u32,
     /// With `frontier`: this many more features after the three, one per equal sector around
     /// the robot (the first centred on its heading, then counter-clockwise): 1 - d /
     /// `distance_scale_m` for the nearest frontier of the robot's map in the sector, d its path
@@ -99,6 +102,7 @@ impl Default for ObservationConfig {
             distance_scale_m: 10.0,
             frontier_patience_steps: 3,
             frontier_stall_steps: 0,
+            frontier_drop_radius_cells: 1,
             frontier_sectors: 0,
             previous_action: false,
         }
@@ -561,6 +565,7 @@ impl SimConfig {
         c.range_open_low("observation.distance_scale_m", ob.distance_scale_m, 0.0, 10_000.0);
         c.range_u32("observation.frontier_patience_steps", ob.frontier_patience_steps, 1, 1_000_000);
         c.range_u32("observation.frontier_stall_steps", ob.frontier_stall_steps, 0, 1_000_000);
+        c.range_u32("observation.frontier_drop_radius_cells", ob.frontier_drop_radius_cells, 0, 10);
         c.range_u32("observation.frontier_sectors", ob.frontier_sectors, 0, 64);
         if ob.frontier_sectors > 0 && !ob.frontier {
             c.fail("observation.frontier_sectors", "needs observation.frontier = true".into());

@@ -435,7 +435,7 @@ impl Env {
             let arrived = distance_m <= f.planner.cell_m() && f.steps_at_goal >= o.frontier_patience_steps;
             let stalled = o.frontier_stall_steps > 0 && stalled_steps >= o.frontier_stall_steps;
             if arrived || stalled {
-                f.planner.blacklist(goal, 1);
+                f.planner.blacklist(goal, o.frontier_drop_radius_cells as usize);
                 f.goal = None;
                 continue;
             }

@@ -363,6 +363,38 @@ fn a_frontier_the_robot_makes_no_progress_to_is_dropped_after_the_stall_steps() 
 }
 
 #[test]
+fn a_dropped_frontier_takes_its_drop_radius_of_planning_cells_with_it() {
+    // As above, the frontier behind a robot standing still is dropped after 4 steps; the next
+    // one lies outside the dropped block, so a wider block sends the features farther.
+    let mut config = SimConfig::default();
+    config.observation.frontier = true;
+    config.episode.bump_identical_poses = 100;
+    config.observation.frontier_patience_steps = 1000;
+    config.observation.frontier_stall_steps = 4;
+    let start = Start::Pose(sim::robot::pose(4.0, 4.0, 0.0));
+    let next_distance = |radius: u32| {
+        let mut c = config.clone();
+        c.observation.frontier_drop_radius_cells = radius;
+        let mut env = Env::with_map(&c, open_room(8.0, 8.0));
+        env.reset(1, &start).unwrap();
+        let first = env.frontier_observation().unwrap()[2];
+        for _ in 0..4 {
+            env.step([0.0, 0.0]).unwrap();
+        }
+        let next = env.frontier_observation().unwrap()[2];
+        (first, next)
+    };
+    let (first, r0) = next_distance(0);
+    let (_, r1) = next_distance(1);
+    let (_, r2) = next_distance(2);
+    assert!(first <= r0 && r0 < r1 && r1 < r2, "path lengths {first} then {r0} / {r1} / {r2} for radius 0 / 1 / 2");
+    let mut bad = config.clone();
+    bad.observation.frontier_drop_radius_cells = 11;
+    let error = bad.validate("run.toml").unwrap_err().to_string();
+    assert!(error.contains("observation.frontier_drop_radius_cells"), "{error}");
+}
+
+#[test]
 fn goal_progress_counts_periods_without_5_cm_of_progress() {
     let mut p = GoalProgress::default();
     // The first finite distance is progress; an unreachable goal never is.
