@@ -14,9 +14,6 @@ use tonic::transport::Endpoint;
 pub const QUEUE_MAX: usize = 256;
 /// Minibatches merged into one call, at most.
 const MERGE_MAX: usize = 32;
-/// Rows merged into one call, at most (replay refuses more than `PRIORITY_UPDATE_MAX`, 2^20; one
-/// minibatch has at most 65,536 rows, replay's largest batch).
-const MERGE_ROWS_MAX: usize = 1 << 19;
 /// Longest one call may take.
 const CALL_TIMEOUT: Duration = Duration::from_secs(2);
 
@@ -41,7 +38,11 @@ impl PrioritySender {
 
 /// Starts the sender task for replay at `address` (`IP:port`); it runs until `stop` turns true
 /// or every [`PrioritySender`] is dropped. Must be called inside a tokio runtime.
-pub fn spawn(address: &str, message_bytes_max: usize, mut stop: watch::Receiver<bool>) -> anyhow::Result<PrioritySender> {
+pub fn spawn(
+    address: &str,
+    message_bytes_max: usize,
+    mut stop: watch::Receiver<bool>,
+) -> anyhow::Result<PrioritySender> {
     let url = format!("http://{address}");
     let endpoint = Endpoint::from_shared(url.clone())
         .map_err(|e| anyhow::anyhow!("bad run.replay_address {url}: {e}"))?
@@ -67,10 +68,10 @@ pub fn spawn(address: &str, message_bytes_max: usize, mut stop: watch::Receiver<
                 },
             };
             let Some(mut update) = first else { return };
-            // Bounded: at most MERGE_MAX minibatches and MERGE_ROWS_MAX rows per call.
+            // Bounded: at most MERGE_MAX minibatches and the keys replay takes in one call.
             for _ in 1..MERGE_MAX {
                 let Ok(more) = rx.try_recv() else { break };
-                if update.key.len() + more.key.len() > MERGE_ROWS_MAX {
+                if update.key.len() + more.key.len() > proto::PRIORITY_UPDATE_KEYS_MAX {
                     carried = Some(more);
                     break;
                 }

@@ -9,6 +9,10 @@ pub mod runfile;
 pub mod sections;
 pub mod services;
 
+/// Most keys in one `Replay.UpdatePriorities` call: replay refuses more, the learner merges its
+/// minibatches' TD errors up to this.
+pub const PRIORITY_UPDATE_KEYS_MAX: usize = 1 << 20;
+
 /// Generated gRPC code for package `explore.v1`.
 pub mod v1 {
     #![allow(missing_docs, clippy::all)]

@@ -249,8 +249,6 @@ pub struct ReplayStore {
 
 /// Largest `SampleRequest::batch_size`, rows.
 pub const BATCH_SIZE_MAX: u32 = 65_536;
-/// Most keys in one `UpdatePriorities` call.
-pub const PRIORITY_UPDATE_MAX: usize = 1 << 20;
 
 /// Why a priority update was refused.
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
@@ -266,9 +264,14 @@ pub enum PriorityError {
         /// TD errors sent.
         td: usize,
     },
-    /// More keys than [`PRIORITY_UPDATE_MAX`].
-    #[error("{0} keys in one update, at most {PRIORITY_UPDATE_MAX}")]
-    TooMany(usize),
+    /// More keys than replay takes in one call.
+    #[error("{keys} keys in one update, at most {max}")]
+    TooMany {
+        /// Keys sent.
+        keys: usize,
+        /// [`proto::PRIORITY_UPDATE_KEYS_MAX`].
+        max: usize,
+    },
 }
 
 /// What a priority update applied.
@@ -571,11 +574,6 @@ impl ReplayStore {
         (state, outcome)
     }
 
-    /// Whether batches are drawn by priority (`replay.priority_exponent` above 0).
-    pub fn is_prioritized(&self) -> bool {
-        self.lock().priorities.is_some()
-    }
-
     /// Sets the priorities of sampled rows from the learner's |TD errors|, by the keys their
     /// batch carried. Keys of transitions overwritten since (or never stored) are counted as
     /// stale and skipped; a non-finite TD error counts as 0.
@@ -583,8 +581,8 @@ impl ReplayStore {
         if keys.len() != td_abs.len() {
             return Err(PriorityError::Lengths { keys: keys.len(), td: td_abs.len() });
         }
-        if keys.len() > PRIORITY_UPDATE_MAX {
-            return Err(PriorityError::TooMany(keys.len()));
+        if keys.len() > proto::PRIORITY_UPDATE_KEYS_MAX {
+            return Err(PriorityError::TooMany { keys: keys.len(), max: proto::PRIORITY_UPDATE_KEYS_MAX });
         }
         let mut state = self.lock();
         let state = &mut *state;

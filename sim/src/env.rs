@@ -470,8 +470,13 @@ impl Env {
         let w = (action[1] as f64).clamp(-robot.w_max_radps, robot.w_max_radps);
         self.set_previous_action(v, w);
         let v = if self.config.robot.safety_margin_m > 0.0 { self.safe_speed(v, w) } else { v };
-        // cos of the bearing to the path point the policy saw (1 without a frontier).
-        let heading_cos = self.frontier_observation().map_or(1.0, |f| f[1] as f64);
+        // With a heading penalty: cos of the bearing to the path point the policy saw (1 without
+        // a frontier).
+        let heading_cos = if self.config.reward.heading_penalty > 0.0 {
+            self.frontier_observation().map_or(1.0, |f| f[1] as f64)
+        } else {
+            1.0
+        };
         let robot = &self.config.robot;
         let before = self.pose;
         let motion = drive(&mut self.pose, v, w, robot.step_s, self.substeps, &self.world.truth, &self.world.collision);

@@ -73,7 +73,12 @@ fn prioritized_replay_takes_the_learners_td_errors_end_to_end() {
     let mut run = local_sh(&dir, 1, &sets, &["--no-metrics"]);
     let status = run.child.wait().expect("local.sh ends");
     let logs = |name: &str| std::fs::read_to_string(dir.join("logs").join(name)).unwrap_or_default();
-    assert!(status.success(), "local.sh failed: {status}\nlearner log:\n{}\nreplay log:\n{}", logs("learner.log"), logs("replay.log"));
+    assert!(
+        status.success(),
+        "local.sh failed: {status}\nlearner log:\n{}\nreplay log:\n{}",
+        logs("learner.log"),
+        logs("replay.log")
+    );
     let learner = json(&dir.join("learner-summary.json"));
     let updates = learner["updates"].as_u64().unwrap();
     assert!(updates > 0, "{learner}");

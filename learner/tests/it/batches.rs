@@ -101,13 +101,17 @@ fn prioritized_batches_carry_a_key_and_a_weight_in_0_1_per_row() {
         assert_eq!(decode_batch(&bad, 4, 2, 8, &mut out), Err(expected));
         assert!(out.is_empty(), "a refused batch leaves the minibatch empty");
     };
-    refused(&|b| b.key.pop().map(drop).unwrap(), BatchError::Length { column: "key", count: 3, expected: 24, found: 16 });
+    refused(
+        &|b| b.key.pop().map(drop).unwrap(),
+        BatchError::Length { column: "key", count: 3, expected: 24, found: 16 },
+    );
     refused(&|b| b.key.clear(), BatchError::Length { column: "key", count: 3, expected: 24, found: 0 });
     refused(
         &|b| b.weight = bytes::Bytes::from(vec![0u8; 8]),
         BatchError::Length { column: "weight", count: 3, expected: 12, found: 8 },
     );
-    let with_weights = |w: [f32; 3]| -> bytes::Bytes { w.iter().flat_map(|v| v.to_le_bytes()).collect::<Vec<u8>>().into() };
+    let with_weights =
+        |w: [f32; 3]| -> bytes::Bytes { w.iter().flat_map(|v| v.to_le_bytes()).collect::<Vec<u8>>().into() };
     refused(&|b| b.weight = with_weights([1.0, 0.0, 0.5]), BatchError::Weight { row: 1 });
     refused(&|b| b.weight = with_weights([1.0, 0.5, 1.5]), BatchError::Weight { row: 2 });
     refused(&|b| b.weight = with_weights([f32::NAN, 0.5, 1.0]), BatchError::NonFinite { column: "weight", row: 0 });

@@ -215,12 +215,11 @@ fn prioritized_store_draws_by_td_error_weights_the_rows_and_skips_stale_keys() {
     uniform.insert(&(0..20).map(|i| record(i, 1)).collect::<Vec<_>>());
     let batch = draw(&uniform, 8);
     assert!(batch.key.is_empty() && batch.weight.is_empty(), "uniform batches carry no keys or weights");
-    assert!(!uniform.is_prioritized());
     assert_eq!(uniform.update_priorities(&[1], &[1.0]), Err(PriorityError::Uniform));
 
-    let replay = ReplaySection { priority_exponent: 1.0, importance_exponent: 0.5, priority_epsilon: 1e-3, ..small_replay() };
+    let replay =
+        ReplaySection { priority_exponent: 1.0, importance_exponent: 0.5, priority_epsilon: 1e-3, ..small_replay() };
     let store = ReplayStore::new(&replay, 1, 4);
-    assert!(store.is_prioritized());
     store.insert(&(0..100).map(|i| record(i, 1)).collect::<Vec<_>>());
     // New transitions share the largest priority so far: equal weights, keys = insert index.
     let batch = draw(&store, 100);
@@ -263,6 +262,11 @@ fn prioritized_store_draws_by_td_error_weights_the_rows_and_skips_stale_keys() {
     let summary = store.summary();
     assert_eq!((summary.priority_updates_total, summary.priority_updates_stale_total), (101, 2));
     assert_eq!(store.update_priorities(&[1, 2], &[1.0]), Err(PriorityError::Lengths { keys: 2, td: 1 }));
+    let too_many = proto::PRIORITY_UPDATE_KEYS_MAX + 1;
+    assert_eq!(
+        store.update_priorities(&vec![0; too_many], &vec![0.0; too_many]),
+        Err(PriorityError::TooMany { keys: too_many, max: proto::PRIORITY_UPDATE_KEYS_MAX })
+    );
 }
 
 #[test]

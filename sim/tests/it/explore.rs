@@ -329,18 +329,23 @@ fn previous_action_features_carry_the_last_command() {
     assert_eq!(&o[o.len() - 2..], [0.0, 0.0]);
 }
 
-#[test]
-fn a_frontier_the_robot_makes_no_progress_to_is_dropped_after_the_stall_steps() {
-    // The robot stands still facing +x: the frontier behind it (the laser's blind 120 degrees)
-    // never gets closer and never clears.
+/// Frontier features on, a robot that may stand still for 100 steps, and a frontier never
+/// dropped for being reached (only the stall rule drops one); the start faces +x in the middle
+/// of the 8 m room, with the nearest frontier behind it (the laser's blind 120 degrees).
+fn standing_still() -> (SimConfig, Start) {
     let mut config = SimConfig::default();
     config.observation.frontier = true;
     config.episode.bump_identical_poses = 100;
-    // Only the stall rule: the frontier next to the robot is not dropped for being reached.
     config.observation.frontier_patience_steps = 1000;
+    (config, Start::Pose(sim::robot::pose(4.0, 4.0, 0.0)))
+}
+
+#[test]
+fn a_frontier_the_robot_makes_no_progress_to_is_dropped_after_the_stall_steps() {
+    // The robot stands still: the frontier behind it never gets closer and never clears.
+    let (config, start) = standing_still();
     let mut stalling = config.clone();
     stalling.observation.frontier_stall_steps = 4;
-    let start = Start::Pose(sim::robot::pose(4.0, 4.0, 0.0));
     let mut plain = Env::with_map(&config, open_room(8.0, 8.0));
     let mut with = Env::with_map(&stalling, open_room(8.0, 8.0));
     plain.reset(1, &start).unwrap();
@@ -366,12 +371,8 @@ fn a_frontier_the_robot_makes_no_progress_to_is_dropped_after_the_stall_steps() 
 fn a_dropped_frontier_takes_its_drop_radius_of_planning_cells_with_it() {
     // As above, the frontier behind a robot standing still is dropped after 4 steps; the next
     // one lies outside the dropped block, so a wider block sends the features farther.
-    let mut config = SimConfig::default();
-    config.observation.frontier = true;
-    config.episode.bump_identical_poses = 100;
-    config.observation.frontier_patience_steps = 1000;
+    let (mut config, start) = standing_still();
     config.observation.frontier_stall_steps = 4;
-    let start = Start::Pose(sim::robot::pose(4.0, 4.0, 0.0));
     let next_distance = |radius: u32| {
         let mut c = config.clone();
         c.observation.frontier_drop_radius_cells = radius;
