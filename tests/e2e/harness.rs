@@ -138,6 +138,24 @@ pub fn local_sh(run_dir: &Path, actors: u32, sets: &[String], extra: &[&str]) ->
     Guard { child: command.spawn().expect("bash runs") }
 }
 
+/// Waits for a `local_sh` run to end and asserts it exited 0, showing its output and the
+/// learner's and replay's logs if not; returns its stdout.
+pub fn finished_ok(run: &mut Guard, run_dir: &Path) -> String {
+    use std::io::Read;
+    let status = run.child.wait().expect("local.sh ends");
+    let (mut stdout, mut stderr) = (String::new(), String::new());
+    run.child.stdout.take().expect("piped stdout").read_to_string(&mut stdout).unwrap();
+    run.child.stderr.take().expect("piped stderr").read_to_string(&mut stderr).unwrap();
+    let log = |name: &str| std::fs::read_to_string(run_dir.join("logs").join(name)).unwrap_or_default();
+    assert!(
+        status.success(),
+        "local.sh failed: {status}\n{stdout}\n{stderr}\nlearner log:\n{}\nreplay log:\n{}",
+        log("learner.log"),
+        log("replay.log")
+    );
+    stdout
+}
+
 /// The pids local.sh printed (`pids replay=1 learner=2 ...`).
 pub fn pids_from(output: &str) -> Vec<u32> {
     output

@@ -12,18 +12,7 @@ fn a_tiny_run_trains_end_to_end_and_leaves_nothing_behind() {
     let shm_before = shm_files();
     let (replay_port, learner_port) = (free_port(), free_port());
     let mut run = local_sh(&dir, 2, &tiny_sets(replay_port, learner_port), &[]);
-    let status = run.child.wait().expect("local.sh ends");
-    let mut stdout = String::new();
-    run.child.stdout.take().unwrap().read_to_string(&mut stdout).unwrap();
-    let mut stderr = String::new();
-    run.child.stderr.take().unwrap().read_to_string(&mut stderr).unwrap();
-    let logs = |name: &str| std::fs::read_to_string(dir.join("logs").join(name)).unwrap_or_default();
-    assert!(
-        status.success(),
-        "local.sh failed: {status}\n{stdout}\n{stderr}\nlearner log:\n{}\nreplay log:\n{}",
-        logs("learner.log"),
-        logs("replay.log")
-    );
+    let stdout = finished_ok(&mut run, &dir);
 
     // No process and no shared memory of the run is left.
     let pids = pids_from(&stdout);
@@ -71,14 +60,8 @@ fn prioritized_replay_takes_the_learners_td_errors_end_to_end() {
     sets.push("replay.priority_exponent=0.6".into());
     sets.push("agent.minibatch_size=64".into());
     let mut run = local_sh(&dir, 1, &sets, &["--no-metrics"]);
-    let status = run.child.wait().expect("local.sh ends");
+    finished_ok(&mut run, &dir);
     let logs = |name: &str| std::fs::read_to_string(dir.join("logs").join(name)).unwrap_or_default();
-    assert!(
-        status.success(),
-        "local.sh failed: {status}\nlearner log:\n{}\nreplay log:\n{}",
-        logs("learner.log"),
-        logs("replay.log")
-    );
     let learner = json(&dir.join("learner-summary.json"));
     let updates = learner["updates"].as_u64().unwrap();
     assert!(updates > 0, "{learner}");
