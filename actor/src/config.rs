@@ -40,14 +40,10 @@ pub fn check_agent_matches_sim(file: &str, agent: &AgentConfig, sim: &SimConfig)
             dim - sim.laser.beams as usize
         );
     }
-    let pairs = [
-        ("agent.v_min_m_per_s", agent.v_min_m_per_s as f64, "robot.v_min_mps", sim.robot.v_min_mps),
-        ("agent.v_max_m_per_s", agent.v_max_m_per_s as f64, "robot.v_max_mps", sim.robot.v_max_mps),
-        ("agent.w_max_rad_per_s", agent.w_max_rad_per_s as f64, "robot.w_max_radps", sim.robot.w_max_radps),
-    ];
-    for (agent_field, a, robot_field, r) in pairs {
-        if (a - r).abs() > 1e-6 {
-            bail!("{file}: {agent_field} ({a}) must equal {robot_field} ({r})");
+    let agent_bounds = [agent.v_min_m_per_s, agent.v_max_m_per_s, agent.w_max_rad_per_s];
+    for ((agent_field, expected, from), a) in sim.policy_bound_rules().into_iter().zip(agent_bounds) {
+        if (a as f64 - expected).abs() > 1e-6 {
+            bail!("{file}: {agent_field} ({a}) must equal {from} ({expected})");
         }
     }
     if agent.action_dim != 2 {
@@ -78,5 +74,30 @@ impl ActorConfig {
         actor.metrics_address_for(actor_id).map_err(|e| file.invalid(e))?;
         let base_dir = path.parent().unwrap_or(Path::new(".")).to_path_buf();
         Ok(Self { actor_id, run, actor, replay, agent, noise, sim, base_dir })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn load(sets: &[&str]) -> Result<ActorConfig> {
+        let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../configs/default.toml");
+        let sets: Vec<String> = sets.iter().map(|s| s.to_string()).collect();
+        ActorConfig::load(&path, &sets, 0)
+    }
+
+    #[test]
+    fn the_agent_bounds_must_be_the_policys_bounds() {
+        load(&[]).expect("the default config");
+        let error = load(&["robot.v_max_mps=0.3"]).unwrap_err().to_string();
+        assert!(error.contains("agent.v_max_m_per_s (0.4) must equal robot.v_max_mps (0.3)"), "{error}");
+        // A residual policy outputs a correction of either sign, scaled by residual_scale.
+        let error = load(&["robot.residual_follower=true"]).unwrap_err().to_string();
+        assert!(error.contains("agent.v_min_m_per_s (0)") && error.contains("robot.residual_follower"), "{error}");
+        load(&["robot.residual_follower=true", "agent.v_min_m_per_s=-0.4"]).expect("a full-range correction");
+        let half = ["robot.residual_follower=true", "robot.residual_scale=0.5", "agent.v_min_m_per_s=-0.2"];
+        let error = load(&half).unwrap_err().to_string();
+        assert!(error.contains("agent.v_max_m_per_s (0.4)") && error.contains("(0.2)"), "{error}");
     }
 }

@@ -65,7 +65,8 @@ struct RunArgs {
     /// Override a config field: --set section.field=value (repeatable).
     #[arg(long = "set")]
     sets: Vec<String>,
-    /// ddpg (a checkpoint), frontier-nearest, frontier-largest, gwo or random.
+    /// ddpg (a checkpoint), frontier-nearest, frontier-largest, gwo, random or follower (the path
+    /// follower on the frontier features alone: the base of robot.residual_follower).
     #[arg(long)]
     controller: Option<String>,
     /// Comma-separated maps: simple, obstacles, heldout (procedural maps from seeds training
@@ -243,8 +244,16 @@ fn run(args: RunArgs) -> Result<()> {
     } else {
         let path = args.config.clone().unwrap_or_else(|| PathBuf::from("configs/default.toml"));
         let file = proto::runfile::RunFile::load(&path, &args.sets)?;
-        let sim =
+        let mut sim =
             SimConfig::from_toml_str(&file.to_toml(), &path.display().to_string(), proto::sections::ALL_SECTIONS)?;
+        if sim.robot.residual_follower {
+            // A baseline's command is the whole command, not a correction to the follower's.
+            eprintln!("eval: {controller} drives by its own commands: robot.residual_follower off");
+            sim.robot.residual_follower = false;
+        }
+        if controller == "follower" && !sim.observation.frontier {
+            bail!("--controller follower steers by the frontier features: needs observation.frontier = true");
+        }
         (sim, path.parent().unwrap_or(Path::new(".")).to_path_buf(), None)
     };
     if args.trace && args.out.is_none() {

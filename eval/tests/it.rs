@@ -265,6 +265,36 @@ fn cli_rejects_bad_input_with_a_clear_message() {
 }
 
 #[test]
+fn baselines_drive_by_their_own_commands_and_the_follower_needs_the_features() {
+    // A residual config: the baseline's command is still the whole command, so the episode is
+    // the one it drives without the residual (the same summary line).
+    let summary = |sets: &[&str]| {
+        let out = eval_bin()
+            .args(["run", "--controller", "follower", "--maps", "simple", "--episodes", "1", "--quiet"])
+            .args(sets.iter().flat_map(|s| ["--set", s]))
+            .output()
+            .unwrap();
+        assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+        (String::from_utf8_lossy(&out.stdout).to_string(), String::from_utf8_lossy(&out.stderr).to_string())
+    };
+    let (plain, _) = summary(&["episode.max_steps=60"]);
+    let residual = ["episode.max_steps=60", "robot.residual_follower=true", "agent.v_min_m_per_s=-0.4"];
+    let (with, note) = summary(&residual);
+    assert_eq!(plain, with);
+    assert!(plain.contains("follower") && plain.contains("simple"), "{plain}");
+    assert!(note.contains("robot.residual_follower off"), "{note}");
+    let off = eval_bin()
+        .args(["run", "--controller", "follower", "--quiet", "--set", "observation.frontier=false"])
+        .args(["--set", "observation.previous_action=false", "--set", "agent.obs_dim=50"])
+        .args(["--set", "reward.frontier_progress=0"])
+        .output()
+        .unwrap();
+    assert!(!off.status.success());
+    let error = String::from_utf8_lossy(&off.stderr);
+    assert!(error.contains("--controller follower") && error.contains("needs observation.frontier = true"), "{error}");
+}
+
+#[test]
 fn every_simulator_section_is_a_known_run_file_section() {
     for section in sim::config::SIM_SECTIONS {
         assert!(

@@ -121,16 +121,13 @@ pub fn check_agent_matches_sim(agent: &AgentConfig, sim: &SimConfig, file: &str)
         ));
     }
     // The simulator's bounds are f64, the agent's f32: compare in f32, the agent's precision.
-    let mut bounds = vec![
-        ("agent.v_min_m_per_s", agent.v_min_m_per_s, "robot.v_min_mps", sim.robot.v_min_mps),
-        ("agent.v_max_m_per_s", agent.v_max_m_per_s, "robot.v_max_mps", sim.robot.v_max_mps),
-    ];
-    if agent.action_dim == 2 {
-        bounds.push(("agent.w_max_rad_per_s", agent.w_max_rad_per_s, "robot.w_max_radps", sim.robot.w_max_radps));
-    }
-    for (agent_field, agent_value, sim_field, sim_value) in bounds {
+    let agent_bounds = [agent.v_min_m_per_s, agent.v_max_m_per_s, agent.w_max_rad_per_s];
+    let checked = if agent.action_dim == 2 { 3 } else { 2 };
+    for ((agent_field, sim_value, from), agent_value) in
+        sim.policy_bound_rules().into_iter().zip(agent_bounds).take(checked)
+    {
         if agent_value != sim_value as f32 {
-            return Err(error(agent_field, format!("must equal {sim_field} ({sim_value}), got {agent_value}")));
+            return Err(error(agent_field, format!("must equal {from} ({sim_value}), got {agent_value}")));
         }
     }
     Ok(())

@@ -171,6 +171,16 @@ pub struct RobotConfig {
     /// (halving, down to v_min) until the arc it would drive keeps this far beyond its radius
     /// from every point the latest scan hit, as a mobile base's collision monitor does. Metres.
     pub safety_margin_m: f64,
+    /// Beyond the paper (off): the policy's command is a correction added to the path
+    /// follower's command towards the frontier features' path point (residual policy
+    /// learning; the sum is clamped to the bounds above). The policy then outputs v in
+    /// [-(v_max - v_min), v_max - v_min] and w in [-w_max, w_max], zero meaning "as the follower
+    /// drives" (see [`SimConfig::policy_bounds`]), both scaled by `residual_scale`. Needs
+    /// `observation.frontier`.
+    pub residual_follower: bool,
+    /// With `residual_follower`: the correction's range as a share of the robot's (0..1]; below
+    /// 1 the follower's command can be bent but not cancelled.
+    pub residual_scale: f64,
 }
 
 /// `[laser]`: the Hokuyo URG-04LX-UG01 model.
@@ -322,6 +332,8 @@ impl Default for RobotConfig {
             step_s: 1.0,
             substep_s: 0.05,
             safety_margin_m: 0.0,
+            residual_follower: false,
+            residual_scale: 1.0,
         }
     }
 }
@@ -460,6 +472,36 @@ impl SimConfig {
             + if o.previous_action { PREVIOUS_ACTION_FEATURES } else { 0 }
     }
 
+    /// The command bounds the policy outputs, `(v_min, v_max, w_max)`: the robot's, or with
+    /// `robot.residual_follower` the correction's (v within +-s (v_max - v_min), w within
+    /// +-s w_max, s = `robot.residual_scale`). The agent's bounds must equal these.
+    pub fn policy_bounds(&self) -> (f64, f64, f64) {
+        let r = &self.robot;
+        if r.residual_follower {
+            let span = r.residual_scale * (r.v_max_mps - r.v_min_mps);
+            (-span, span, r.residual_scale * r.w_max_radps)
+        } else {
+            (r.v_min_mps, r.v_max_mps, r.w_max_radps)
+        }
+    }
+
+    /// The agent's action-bound fields with the value each must have and where it comes from
+    /// ([`SimConfig::policy_bounds`]), for the processes' start-up checks.
+    pub fn policy_bound_rules(&self) -> [(&'static str, f64, String); 3] {
+        let (v_min, v_max, w_max) = self.policy_bounds();
+        let (lo, hi, w) = if self.robot.residual_follower {
+            let (s, bound) = ("robot.residual_scale", "robot.residual_follower's correction bound,");
+            (
+                format!("{bound} -{s} x (robot.v_max_mps - robot.v_min_mps)"),
+                format!("{bound} {s} x (robot.v_max_mps - robot.v_min_mps)"),
+                format!("{bound} {s} x robot.w_max_radps"),
+            )
+        } else {
+            ("robot.v_min_mps".to_string(), "robot.v_max_mps".to_string(), "robot.w_max_radps".to_string())
+        };
+        [("agent.v_min_m_per_s", v_min, lo), ("agent.v_max_m_per_s", v_max, hi), ("agent.w_max_rad_per_s", w_max, w)]
+    }
+
     /// Reads and parses a TOML file (see [`SimConfig::from_toml_str`]).
     pub fn from_file(path: &std::path::Path, other_sections: &[&str]) -> Result<Self, ConfigError> {
         let file = path.display().to_string();
@@ -558,6 +600,10 @@ impl SimConfig {
         }
         if rw.heading_penalty > 0.0 && !self.observation.frontier {
             c.fail("reward.heading_penalty", "needs observation.frontier = true".into());
+        }
+        c.range_open_low("robot.residual_scale", r.residual_scale, 0.0, 1.0);
+        if r.residual_follower && !self.observation.frontier {
+            c.fail("robot.residual_follower", "needs observation.frontier = true (the follower steers by it)".into());
         }
         let ob = &self.observation;
         c.range("observation.planning_cell_m", ob.planning_cell_m, w.resolution_m, 2.0);

@@ -210,6 +210,8 @@ struct FrontierFeatures {
     progress: GoalProgress,
     /// Path-length progress towards the previous step's goal, metres (0 without one).
     progress_m: f64,
+    /// The path point the features point at (`None` with no frontier to go to).
+    target: Option<Point2<f64>>,
 }
 
 impl Env {
@@ -233,6 +235,7 @@ impl Env {
                 steps_at_goal: 0,
                 progress: GoalProgress::default(),
                 progress_m: 0.0,
+                target: None,
             })
         });
         Ok(Self {
@@ -408,6 +411,7 @@ impl Env {
         let at = Point2::from(self.pose.translation.vector);
         f.planner.update(&self.map);
         let mut features = crate::config::NO_FRONTIER_FEATURES;
+        f.target = None;
         let mut before = f.goal.and_then(|g| f.planner.distance_m(g));
         f.progress_m = 0.0;
         // Bounded: each round drops a frontier or ends the loop.
@@ -442,6 +446,7 @@ impl Env {
             let target = f.planner.lookahead(goal, o.lookahead_m, &mut f.path).unwrap_or(at);
             let bearing = if (target - at).norm() < 1e-9 { 0.0 } else { crate::explore::bearing(&self.pose, &target) };
             features = [bearing.sin() as f32, bearing.cos() as f32, (distance_m / o.distance_scale_m).min(1.0) as f32];
+            f.target = Some(target);
             break;
         }
         let beams = self.layout.beams();
@@ -465,9 +470,15 @@ impl Env {
         if !(action[0].is_finite() && action[1].is_finite()) {
             return Err(StepError::NonFiniteAction(action[0], action[1]));
         }
+        let (mut v, mut w) = (action[0] as f64, action[1] as f64);
+        if self.config.robot.residual_follower {
+            let base = self.follower_command();
+            v += base[0];
+            w += base[1];
+        }
         let robot = &self.config.robot;
-        let v = (action[0] as f64).clamp(robot.v_min_mps, robot.v_max_mps);
-        let w = (action[1] as f64).clamp(-robot.w_max_radps, robot.w_max_radps);
+        let v = v.clamp(robot.v_min_mps, robot.v_max_mps);
+        let w = w.clamp(-robot.w_max_radps, robot.w_max_radps);
         self.set_previous_action(v, w);
         let v = if self.config.robot.safety_margin_m > 0.0 { self.safe_speed(v, w) } else { v };
         // With a heading penalty: cos of the bearing to the path point the policy saw (1 without
@@ -561,6 +572,19 @@ impl Env {
                 end,
             },
         })
+    }
+
+    /// The path follower's command towards the path point the frontier features point at (the
+    /// base of `robot.residual_follower`), `[0, 0]` with no frontier to go to or the features
+    /// off.
+    pub fn follower_command(&self) -> [f64; 2] {
+        match self.frontier.as_ref().and_then(|f| f.target) {
+            Some(target) => {
+                let [v, w] = crate::explore::PathFollower::default().action(self, &target);
+                [v as f64, w as f64]
+            }
+            None => [0.0, 0.0],
+        }
     }
 
     /// The latest observation: each beam's range divided by max range (no return = 1), then the

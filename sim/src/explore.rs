@@ -24,7 +24,7 @@ pub trait Explorer: Send {
 }
 
 /// The explorers by name, for command lines.
-pub const EXPLORERS: &[&str] = &["frontier-nearest", "frontier-largest", "gwo", "random"];
+pub const EXPLORERS: &[&str] = &["frontier-nearest", "frontier-largest", "gwo", "random", "follower"];
 
 /// Builds an explorer by name (see [`EXPLORERS`]).
 pub fn by_name(name: &str, env: &Env) -> Option<Box<dyn Explorer>> {
@@ -33,6 +33,7 @@ pub fn by_name(name: &str, env: &Env) -> Option<Box<dyn Explorer>> {
         "frontier-largest" => Box::new(FrontierExplorer::new(env, FrontierChoice::Largest)),
         "gwo" => Box::new(GwoExplorer::new(env, GwoParams::default())),
         "random" => Box::new(RandomWalk::default()),
+        "follower" => Box::new(FeatureFollower),
         _ => return None,
     })
 }
@@ -396,6 +397,29 @@ fn frontier_view_point(planner: &Planner, goal: usize) -> Point2<f64> {
         return c;
     }
     c + sum / n * 4.0
+}
+
+/// The path follower steering at the point the env's frontier features point at
+/// ([`Env::follower_command`]), nothing learned: the base command of `robot.residual_follower`,
+/// so a residual policy that outputs 0 drives as this does. Needs `observation.frontier` (and
+/// the residual off: this command is the whole command); with no frontier to go to it turns on
+/// the spot.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct FeatureFollower;
+
+impl Explorer for FeatureFollower {
+    fn name(&self) -> &'static str {
+        "follower"
+    }
+
+    fn reset(&mut self, _env: &Env, _seed: u64) {}
+
+    fn act(&mut self, env: &Env) -> [f32; 2] {
+        match env.follower_command() {
+            [v, w] if v != 0.0 || w != 0.0 => [v as f32, w as f32],
+            _ => spin(env),
+        }
+    }
 }
 
 /// Turning on the spot (never a bump): what an explorer does with nothing left to explore.

@@ -61,6 +61,25 @@ fn action_bounds_must_equal_the_robot_bounds() {
 }
 
 #[test]
+fn a_residual_policy_outputs_a_correction_within_its_scale() {
+    let residual = ["observation.frontier=true", "agent.obs_dim=7", "robot.residual_follower=true"];
+    // The robot's own bounds are no longer the policy's: v is a correction of either sign.
+    check("", &residual, &["agent.v_min_m_per_s", "robot.residual_follower", "(-0.4)", "got 0"]);
+    let mut full = residual.to_vec();
+    full.push("agent.v_min_m_per_s=-0.4");
+    check("", &full, &[]);
+    let mut scaled = full.clone();
+    scaled.push("robot.residual_scale=0.5");
+    check("", &scaled, &["agent.v_min_m_per_s", "robot.residual_scale", "(-0.2)", "got -0.4"]);
+    scaled.extend(["agent.v_min_m_per_s=-0.2", "agent.v_max_m_per_s=0.2"]);
+    check("", &scaled, &["agent.w_max_rad_per_s", "robot.residual_scale x robot.w_max_radps", "(0.2)"]);
+    scaled.push("agent.w_max_rad_per_s=0.2");
+    check("", &scaled, &[]);
+    check("", &["robot.residual_scale=0"], &["robot.residual_scale", "(0, 1]"]);
+    check("", &["robot.residual_follower=true"], &["robot.residual_follower", "needs observation.frontier"]);
+}
+
+#[test]
 fn unknown_fields_and_sections_are_named() {
     check("", &["learner.bogus_field=1"], &["learner", "bogus_field"]);
     check("", &["agent.bogus_field=1"], &["agent", "bogus_field"]);

@@ -78,6 +78,8 @@ fn a_seen_room_has_no_frontier_and_an_unseen_one_does() {
 #[test]
 fn every_baseline_explores_a_small_room_without_collision() {
     let mut config = SimConfig::default();
+    // The follower steers by the frontier features.
+    config.observation.frontier = true;
     // The random walk needs the most steps.
     config.episode.max_steps = 3000;
     for seed in [5, 11] {
@@ -94,7 +96,8 @@ fn every_baseline_explores_a_small_room_without_collision() {
 
 #[test]
 fn explorers_are_deterministic_given_the_seed() {
-    let config = SimConfig::default();
+    let mut config = SimConfig::default();
+    config.observation.frontier = true;
     let truth = small_room(4);
     for name in explore::EXPLORERS {
         let mut paths = Vec::new();
@@ -457,4 +460,67 @@ fn frontier_sectors_place_the_nearest_frontiers_around_the_robot() {
     bad.reward.frontier_progress = 0.0;
     let error = bad.validate("run.toml").unwrap_err().to_string();
     assert!(error.contains("observation.frontier_sectors") && error.contains("needs observation.frontier"), "{error}");
+}
+
+#[test]
+fn a_residual_policy_that_outputs_zero_drives_as_the_follower() {
+    let mut plain = SimConfig::default();
+    plain.observation.frontier = true;
+    plain.episode.max_steps = 400;
+    let mut residual = plain.clone();
+    residual.robot.residual_follower = true;
+    for seed in [3, 7] {
+        // The follower alone with the residual off, and a zero correction with it on: the same
+        // commands, so the same path, step for step, to the end of the room.
+        let mut follower = explore::FeatureFollower;
+        let mut a = Env::with_map(&plain, small_room(seed));
+        let (coverage, collisions, end) = run(&mut a, &mut follower, seed);
+        assert_eq!((collisions, end), (0, Some(EndReason::Explored)), "room {seed}: coverage {coverage}");
+        let mut b = Env::with_map(&residual, small_room(seed));
+        b.reset(seed, &Start::Random).unwrap();
+        while b.episode().end.is_none() {
+            b.step([0.0, 0.0]).unwrap();
+        }
+        assert_eq!(a.path(), b.path(), "room {seed}");
+    }
+}
+
+#[test]
+fn a_residual_correction_is_added_to_the_followers_command_and_clamped() {
+    let mut config = SimConfig::default();
+    config.observation.frontier = true;
+    config.robot.residual_follower = true;
+    let (v_max, w_max, step_s) = (config.robot.v_max_mps, config.robot.w_max_radps, config.robot.step_s);
+    assert_eq!(config.policy_bounds(), (-v_max, v_max, w_max));
+    let half =
+        SimConfig { robot: sim::config::RobotConfig { residual_scale: 0.5, ..config.robot.clone() }, ..config.clone() };
+    assert_eq!(half.policy_bounds(), (-0.5 * v_max, 0.5 * v_max, 0.5 * w_max));
+    assert_eq!(SimConfig::default().policy_bounds(), (0.0, v_max, w_max), "off: the robot's own bounds");
+    let mut env = Env::with_map(&config, open_room(12.0, 8.0));
+    env.reset(1, &Start::Pose(sim::robot::pose(1.0, 4.0, 0.0))).unwrap();
+    // Zero corrections until the follower drives at part speed, so corrections clamp both ways.
+    for _ in 0..100 {
+        if (0.05..v_max - 0.02).contains(&env.follower_command()[0]) {
+            break;
+        }
+        env.step([0.0, 0.0]).unwrap();
+    }
+    let base = env.follower_command();
+    assert!((0.05..v_max - 0.02).contains(&base[0]), "the follower never drove at part speed: {base:?}");
+    // Each correction moves the robot by the clamped sum, v * step along the arc and w * step
+    // of heading (an open room: nothing slows it).
+    for correction in [[0.0, 0.0], [0.1, -0.2], [-v_max, 0.0], [v_max, w_max], [0.05, -w_max]] {
+        let mut moved = env.clone();
+        let before = moved.episode().distance_m;
+        moved.step([correction[0] as f32, correction[1] as f32]).unwrap();
+        let sum = [(base[0] + correction[0]).clamp(0.0, v_max), (base[1] + correction[1]).clamp(-w_max, w_max)];
+        let distance = moved.episode().distance_m - before;
+        let turned = explore::wrap(moved.pose().rotation.angle() - env.pose().rotation.angle());
+        assert!((distance - sum[0] * step_s).abs() < 1e-6, "{correction:?}: moved {distance}, sum {sum:?}");
+        assert!((turned - sum[1] * step_s).abs() < 1e-4, "{correction:?}: turned {turned}, sum {sum:?}");
+    }
+    let mut bad = config.clone();
+    bad.observation.frontier = false;
+    let error = bad.validate("run.toml").unwrap_err().to_string();
+    assert!(error.contains("robot.residual_follower") && error.contains("observation.frontier"), "{error}");
 }
