@@ -472,9 +472,11 @@ impl Env {
         }
         let (mut v, mut w) = (action[0] as f64, action[1] as f64);
         if self.config.robot.residual_follower {
-            let base = self.follower_command();
-            v += base[0];
-            w += base[1];
+            // With no frontier to go to the correction is the whole command.
+            if let Some([base_v, base_w]) = self.follower_command() {
+                v += base_v;
+                w += base_w;
+            }
         }
         let robot = &self.config.robot;
         let v = v.clamp(robot.v_min_mps, robot.v_max_mps);
@@ -575,16 +577,11 @@ impl Env {
     }
 
     /// The path follower's command towards the path point the frontier features point at (the
-    /// base of `robot.residual_follower`), `[0, 0]` with no frontier to go to or the features
-    /// off.
-    pub fn follower_command(&self) -> [f64; 2] {
-        match self.frontier.as_ref().and_then(|f| f.target) {
-            Some(target) => {
-                let [v, w] = crate::explore::PathFollower::default().action(self, &target);
-                [v as f64, w as f64]
-            }
-            None => [0.0, 0.0],
-        }
+    /// base of `robot.residual_follower`); `None` with no frontier to go to or the features off.
+    pub fn follower_command(&self) -> Option<[f64; 2]> {
+        let target = self.frontier.as_ref()?.target?;
+        let [v, w] = crate::explore::PathFollower::default().action(self, &target);
+        Some([v as f64, w as f64])
     }
 
     /// The latest observation: each beam's range divided by max range (no return = 1), then the

@@ -416,8 +416,8 @@ impl Explorer for FeatureFollower {
 
     fn act(&mut self, env: &Env) -> [f32; 2] {
         match env.follower_command() {
-            [v, w] if v != 0.0 || w != 0.0 => [v as f32, w as f32],
-            _ => spin(env),
+            Some([v, w]) => [v as f32, w as f32],
+            None => spin(env),
         }
     }
 }

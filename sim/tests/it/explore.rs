@@ -500,12 +500,12 @@ fn a_residual_correction_is_added_to_the_followers_command_and_clamped() {
     env.reset(1, &Start::Pose(sim::robot::pose(1.0, 4.0, 0.0))).unwrap();
     // Zero corrections until the follower drives at part speed, so corrections clamp both ways.
     for _ in 0..100 {
-        if (0.05..v_max - 0.02).contains(&env.follower_command()[0]) {
+        if env.follower_command().is_some_and(|[v, _]| (0.05..v_max - 0.02).contains(&v)) {
             break;
         }
         env.step([0.0, 0.0]).unwrap();
     }
-    let base = env.follower_command();
+    let base = env.follower_command().expect("a frontier to go to");
     assert!((0.05..v_max - 0.02).contains(&base[0]), "the follower never drove at part speed: {base:?}");
     // Each correction moves the robot by the clamped sum, v * step along the arc and w * step
     // of heading (an open room: nothing slows it).
