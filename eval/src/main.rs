@@ -251,6 +251,10 @@ fn run(args: RunArgs) -> Result<()> {
             eprintln!("eval: {controller} drives by its own commands: robot.residual_follower off");
             sim.robot.residual_follower = false;
         }
+        if sim.robot.turn_slows > 0.0 {
+            eprintln!("eval: {controller} drives by its own commands: robot.turn_slows off");
+            sim.robot.turn_slows = 0.0;
+        }
         if controller == "follower" && !sim.observation.frontier {
             bail!("--controller follower steers by the frontier features: needs observation.frontier = true");
         }

@@ -283,6 +283,10 @@ fn baselines_drive_by_their_own_commands_and_the_follower_needs_the_features() {
     assert_eq!(plain, with);
     assert!(plain.contains("follower") && plain.contains("simple"), "{plain}");
     assert!(note.contains("robot.residual_follower off"), "{note}");
+    // The same for the policy's turn coupling.
+    let (with, note) = summary(&["episode.max_steps=60", "robot.turn_slows=1"]);
+    assert_eq!(plain, with);
+    assert!(note.contains("robot.turn_slows off"), "{note}");
     let off = eval_bin()
         .args(["run", "--controller", "follower", "--quiet", "--set", "observation.frontier=false"])
         .args(["--set", "observation.previous_action=false", "--set", "agent.obs_dim=50"])

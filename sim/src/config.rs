@@ -181,6 +181,10 @@ pub struct RobotConfig {
     /// With `residual_follower`: the correction's range as a share of the robot's (0..1]; below
     /// 1 the follower's command can be bent but not cancelled.
     pub residual_scale: f64,
+    /// Beyond the paper (0 = off): the share of the commanded v given up at the full turn rate,
+    /// v x (1 - c |w| / w_max), so that a saturated turn command turns on the spot. The
+    /// policy's action interface: eval runs the baselines without it.
+    pub turn_slows: f64,
 }
 
 /// `[laser]`: the Hokuyo URG-04LX-UG01 model.
@@ -334,6 +338,7 @@ impl Default for RobotConfig {
             safety_margin_m: 0.0,
             residual_follower: false,
             residual_scale: 1.0,
+            turn_slows: 0.0,
         }
     }
 }
@@ -602,6 +607,7 @@ impl SimConfig {
             c.fail("reward.heading_penalty", "needs observation.frontier = true".into());
         }
         c.range_open_low("robot.residual_scale", r.residual_scale, 0.0, 1.0);
+        c.range("robot.turn_slows", r.turn_slows, 0.0, 1.0);
         if r.residual_follower && !self.observation.frontier {
             c.fail("robot.residual_follower", "needs observation.frontier = true (the follower steers by it)".into());
         }

@@ -481,6 +481,12 @@ impl Env {
         let robot = &self.config.robot;
         let v = v.clamp(robot.v_min_mps, robot.v_max_mps);
         let w = w.clamp(-robot.w_max_radps, robot.w_max_radps);
+        // robot.turn_slows: a saturated turn command turns on the spot.
+        let v = if robot.turn_slows > 0.0 {
+            (v * (1.0 - robot.turn_slows * (w / robot.w_max_radps.max(1e-9)).abs())).max(robot.v_min_mps)
+        } else {
+            v
+        };
         self.set_previous_action(v, w);
         let v = if self.config.robot.safety_margin_m > 0.0 { self.safe_speed(v, w) } else { v };
         // With a heading penalty: cos of the bearing to the path point the policy saw (1 without

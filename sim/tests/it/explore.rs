@@ -524,3 +524,46 @@ fn a_residual_correction_is_added_to_the_followers_command_and_clamped() {
     let error = bad.validate("run.toml").unwrap_err().to_string();
     assert!(error.contains("robot.residual_follower") && error.contains("observation.frontier"), "{error}");
 }
+
+#[test]
+fn turn_slows_gives_up_v_in_proportion_to_the_turn_rate() {
+    let mut config = SimConfig::default();
+    config.robot.turn_slows = 1.0;
+    let (v_max, w_max, step_s) = (config.robot.v_max_mps, config.robot.w_max_radps, config.robot.step_s);
+    let half =
+        SimConfig { robot: sim::config::RobotConfig { turn_slows: 0.5, ..config.robot.clone() }, ..config.clone() };
+    assert_eq!(config.policy_bounds(), SimConfig::default().policy_bounds(), "the action bounds stay the robot's");
+    let mut start = Env::with_map(&config, open_room(12.0, 8.0));
+    start.reset(1, &Start::Pose(sim::robot::pose(2.0, 4.0, 0.0))).unwrap();
+    // One period from the same pose per command (an open room: nothing else slows it).
+    for (c, env) in [
+        (1.0, start.clone()),
+        (0.5, {
+            let mut e = Env::with_map(&half, open_room(12.0, 8.0));
+            e.reset(1, &Start::Pose(sim::robot::pose(2.0, 4.0, 0.0))).unwrap();
+            e
+        }),
+    ] {
+        for command in [[v_max, 0.0], [v_max, w_max], [v_max, -w_max], [0.2, 0.2], [0.3, -0.1], [0.0, w_max]] {
+            let mut moved = env.clone();
+            moved.step([command[0] as f32, command[1] as f32]).unwrap();
+            let v = command[0] * (1.0 - c * (command[1] / w_max).abs());
+            let distance = moved.episode().distance_m;
+            let turned = explore::wrap(moved.pose().rotation.angle() - env.pose().rotation.angle());
+            assert!(
+                (distance - v * step_s).abs() < 1e-6,
+                "c {c} {command:?}: moved {distance}, expected {}",
+                v * step_s
+            );
+            assert!((turned - command[1] * step_s).abs() < 1e-4, "c {c} {command:?}: turned {turned}");
+        }
+    }
+    // With c = 1 a saturated turn command turns on the spot.
+    let mut spun = start.clone();
+    spun.step([v_max as f32, w_max as f32]).unwrap();
+    assert_eq!(spun.pose().translation, start.pose().translation);
+    let mut bad = config.clone();
+    bad.robot.turn_slows = 1.5;
+    let error = bad.validate("run.toml").unwrap_err().to_string();
+    assert!(error.contains("robot.turn_slows"), "{error}");
+}
