@@ -246,14 +246,9 @@ fn run(args: RunArgs) -> Result<()> {
         let file = proto::runfile::RunFile::load(&path, &args.sets)?;
         let mut sim =
             SimConfig::from_toml_str(&file.to_toml(), &path.display().to_string(), proto::sections::ALL_SECTIONS)?;
-        if sim.robot.residual_follower {
-            // A baseline's command is the whole command, not a correction to the follower's.
-            eprintln!("eval: {controller} drives by its own commands: robot.residual_follower off");
-            sim.robot.residual_follower = false;
-        }
-        if sim.robot.turn_slows > 0.0 {
-            eprintln!("eval: {controller} drives by its own commands: robot.turn_slows off");
-            sim.robot.turn_slows = 0.0;
+        // A baseline's command is the whole command: not a correction, not rescaled.
+        for field in sim.robot.without_policy_interface() {
+            eprintln!("eval: {controller} drives by its own commands: {field} off");
         }
         if controller == "follower" && !sim.observation.frontier {
             bail!("--controller follower steers by the frontier features: needs observation.frontier = true");

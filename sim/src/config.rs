@@ -326,6 +326,24 @@ impl Default for ProceduralConfig {
     }
 }
 
+impl RobotConfig {
+    /// Turns off the settings that are the learned policy's action interface
+    /// (`residual_follower`, `turn_slows`), for a controller that drives by its own commands
+    /// (eval's baselines). Returns the fields it turned off.
+    pub fn without_policy_interface(&mut self) -> Vec<&'static str> {
+        let mut off = Vec::new();
+        if self.residual_follower {
+            self.residual_follower = false;
+            off.push("robot.residual_follower");
+        }
+        if self.turn_slows > 0.0 {
+            self.turn_slows = 0.0;
+            off.push("robot.turn_slows");
+        }
+        off
+    }
+}
+
 impl Default for RobotConfig {
     fn default() -> Self {
         Self {

@@ -530,20 +530,17 @@ fn turn_slows_gives_up_v_in_proportion_to_the_turn_rate() {
     let mut config = SimConfig::default();
     config.robot.turn_slows = 1.0;
     let (v_max, w_max, step_s) = (config.robot.v_max_mps, config.robot.w_max_radps, config.robot.step_s);
-    let half =
-        SimConfig { robot: sim::config::RobotConfig { turn_slows: 0.5, ..config.robot.clone() }, ..config.clone() };
     assert_eq!(config.policy_bounds(), SimConfig::default().policy_bounds(), "the action bounds stay the robot's");
-    let mut start = Env::with_map(&config, open_room(12.0, 8.0));
-    start.reset(1, &Start::Pose(sim::robot::pose(2.0, 4.0, 0.0))).unwrap();
+    let started = |c: f64| {
+        let mut config = config.clone();
+        config.robot.turn_slows = c;
+        let mut env = Env::with_map(&config, open_room(12.0, 8.0));
+        env.reset(1, &Start::Pose(sim::robot::pose(2.0, 4.0, 0.0))).unwrap();
+        env
+    };
     // One period from the same pose per command (an open room: nothing else slows it).
-    for (c, env) in [
-        (1.0, start.clone()),
-        (0.5, {
-            let mut e = Env::with_map(&half, open_room(12.0, 8.0));
-            e.reset(1, &Start::Pose(sim::robot::pose(2.0, 4.0, 0.0))).unwrap();
-            e
-        }),
-    ] {
+    for c in [1.0, 0.5] {
+        let env = started(c);
         for command in [[v_max, 0.0], [v_max, w_max], [v_max, -w_max], [0.2, 0.2], [0.3, -0.1], [0.0, w_max]] {
             let mut moved = env.clone();
             moved.step([command[0] as f32, command[1] as f32]).unwrap();
@@ -559,7 +556,7 @@ fn turn_slows_gives_up_v_in_proportion_to_the_turn_rate() {
         }
     }
     // With c = 1 a saturated turn command turns on the spot.
-    let mut spun = start.clone();
+    let (start, mut spun) = (started(1.0), started(1.0));
     spun.step([v_max as f32, w_max as f32]).unwrap();
     assert_eq!(spun.pose().translation, start.pose().translation);
     let mut bad = config.clone();
