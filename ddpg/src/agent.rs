@@ -9,6 +9,11 @@
 //!    Adam step.
 //! 4. Soft target update `theta' <- tau theta + (1 - tau) theta'` for both networks (Eq. 1-2).
 //!
+//! Beyond the paper, off by default (TD3's, Fujimoto et al. 2018): `agent.twin_critics` trains a
+//! second critic on the same target, which takes the smaller of the two target critics' values
+//! (the critic loss is the sum of both); `agent.target_noise` adds clipped noise to mu'(s') in the
+//! target. The actor follows the first critic.
+//!
 //! Adam carries the L2 regularisation (weight decay added to the gradient) and the per-parameter
 //! gradient threshold, both from [`AgentConfig`]. The per-parameter gradient is clipped first,
 //! then the L2 term is added, then Adam's moments are updated.
@@ -27,6 +32,13 @@ use crate::denormals::FlushDenormals;
 use crate::networks::{Actor, Critic};
 use crate::noise::ExplorationNoise;
 use crate::policy::Policy;
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use rand_distr::{Distribution, StandardNormal};
+
+/// Mixed into `agent.seed` for the target-noise draws (`agent.target_noise`), so they are not
+/// the networks' initial draws.
+const TARGET_NOISE_SEED: u64 = 0x7461_7267_6574_6e6f;
 
 /// A minibatch of transitions, stored flat (row-major, one row per transition).
 #[derive(Debug, Clone, Default, PartialEq)]
@@ -119,7 +131,8 @@ impl Minibatch {
 /// What one critic step measured.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct CriticStepReport {
-    /// Eq. 3 loss, mean squared Bellman error before the step.
+    /// Eq. 3 loss, mean squared Bellman error before the step (with `twin_critics`, the sum of
+    /// both critics').
     pub loss: f32,
     /// Mean Q(s, a) over the minibatch before the step.
     pub mean_q: f32,
@@ -142,7 +155,7 @@ pub struct ActorStepReport {
 /// What one full update measured.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct UpdateReport {
-    /// Eq. 3 critic loss before the step.
+    /// Eq. 3 critic loss before the step (with `twin_critics`, the sum of both critics').
     pub critic_loss: f32,
     /// Eq. 5 actor loss before the step (= -mean Q(s, mu(s))).
     pub actor_loss: f32,
@@ -388,11 +401,34 @@ impl Agent {
         ))
     }
 
-    /// Eq. 4: `y = r + gamma * (1 - terminal) * Q'(s', mu'(s'))`, `[len, 1]` on the plain device.
+    /// Eq. 4: `y = r + gamma * (1 - terminal) * Q'(s', mu'(s'))`, `[len, 1]` on the plain device;
+    /// with `twin_critics` the smaller of the two target critics' values, with `target_noise`
+    /// mu'(s') plus clipped noise, kept in the action bounds (TD3).
     fn bellman_target_tensor(&self, batch: &BatchTensors) -> Tensor<2> {
-        let next_action = self.target_actor.forward(batch.next_obs.clone()); // mu'(s')
-        let next_q = self.target_critic.forward(batch.next_obs.clone(), next_action); // Q'(s', mu'(s'))
+        let mut next_action = self.target_actor.forward(batch.next_obs.clone()); // mu'(s')
+        if self.config.target_noise > 0.0 {
+            next_action = self.smoothed(next_action);
+        }
+        let next_q = self.target_critic.forward_min(batch.next_obs.clone(), next_action); // Q'(s', mu'(s'))
         batch.reward.clone() + next_q * batch.discount.clone() // Eq. 4: y = r + gamma (1 - terminal) Q'
+    }
+
+    /// `action + clip(N(0, target_noise), +-target_noise_clip)` per dimension, in half action
+    /// ranges, clamped to the bounds. The draws follow the agent's seed and update count, so a
+    /// resumed run draws what an uninterrupted one would.
+    fn smoothed(&self, action: Tensor<2>) -> Tensor<2> {
+        let [rows, columns] = action.dims();
+        let mut rng = ChaCha8Rng::seed_from_u64(self.config.seed ^ TARGET_NOISE_SEED);
+        rng.set_stream(self.update_count);
+        let (sigma, clip) = (self.config.target_noise, self.config.target_noise_clip);
+        let mut values = read_f32(action);
+        for (i, value) in values.iter_mut().enumerate() {
+            let (low, high) = self.action_bounds[i % columns];
+            let normal: f32 = StandardNormal.sample(&mut rng);
+            let noise = (sigma * normal).clamp(-clip, clip) * 0.5 * (high - low);
+            *value = (*value + noise).clamp(low, high);
+        }
+        self.plain_tensor(&values, rows, columns)
     }
 
     /// One full DDPG update on `batch` (Eq. 1-5): critic step, actor step, soft target update.
@@ -426,17 +462,23 @@ impl Agent {
         let target_q = self.bellman_target_tensor(batch); // Eq. 4, no gradient
         let q = self.critic.forward(batch.obs.clone(), batch.action.clone()); // Q(s, a)
         let mean_q = q.clone().inner().mean();
+        // With a twin, both critics learn the same target: the loss is the sum of theirs.
+        let twin_td = self.critic.twin_forward(batch.obs.clone(), batch.action.clone()).map(|q2| q2 - target_q.clone());
         let td = q - target_q;
-        let loss = match batch.weight.as_ref() {
-            None => {
-                self.td_abs.clear();
-                td.square().mean() // Eq. 3: L = 1/N sum (y - Q(s, a))^2
-            }
-            Some(weight) => {
-                // Prioritised replay: 1/N sum w_i (y_i - Q)^2, and |y - Q| for the priorities.
-                self.td_abs = read_f32(td.clone().inner().abs());
-                (td.square() * weight.clone()).mean()
-            }
+        let squared = |td: Tensor<2>| match batch.weight.as_ref() {
+            None => td.square().mean(), // Eq. 3: L = 1/N sum (y - Q(s, a))^2
+            // Prioritised replay: 1/N sum w_i (y_i - Q)^2.
+            Some(weight) => (td.square() * weight.clone()).mean(),
+        };
+        if batch.weight.is_some() {
+            // |y - Q| of the first critic for the priorities.
+            self.td_abs = read_f32(td.clone().inner().abs());
+        } else {
+            self.td_abs.clear();
+        }
+        let loss = match twin_td {
+            Some(twin_td) => squared(td) + squared(twin_td),
+            None => squared(td),
         };
         let mut gradients = GradientsParams::from_grads(loss.backward(), &self.critic);
         let threshold = self.config.gradient_threshold;

@@ -91,6 +91,15 @@ pub struct AgentConfig {
     /// `(s_t, a_t, sum_{i<n} gamma^i r_{t+i}, s_{t+n})` and the Bellman target bootstraps with
     /// `gamma^n`.
     pub n_step: u32,
+    /// Beyond the paper (TD3's clipped double Q, Fujimoto et al. 2018): a second critic, both
+    /// trained on the same target `r + gamma min(Q1', Q2')(s', mu'(s'))`; the actor follows
+    /// the first. Off in the paper.
+    pub twin_critics: bool,
+    /// Beyond the paper (TD3's target policy smoothing): standard deviation of the Gaussian
+    /// noise added to mu'(s') in the Bellman target, in half action ranges (0 = off, the paper).
+    pub target_noise: f32,
+    /// Largest |target noise|, in half action ranges (TD3: 0.5).
+    pub target_noise_clip: f32,
 }
 
 impl Default for AgentConfig {
@@ -115,6 +124,9 @@ impl Default for AgentConfig {
             guide_weight: 0.0,
             guide_decay_updates: 0,
             n_step: 1,
+            twin_critics: false,
+            target_noise: 0.0,
+            target_noise_clip: 0.5,
         }
     }
 }
@@ -202,6 +214,13 @@ impl AgentConfig {
             self.guide_weight,
         )?;
         check((1..=64).contains(&self.n_step), "agent.n_step", "in [1, 64]", self.n_step)?;
+        check((0.0..=10.0).contains(&self.target_noise), "agent.target_noise", "in [0, 10]", self.target_noise)?;
+        check(
+            self.target_noise_clip > 0.0 && self.target_noise_clip <= 10.0,
+            "agent.target_noise_clip",
+            "in (0, 10]",
+            self.target_noise_clip,
+        )?;
         Ok(())
     }
 
@@ -233,6 +252,10 @@ impl AgentConfig {
             hasher.write_f32(low);
             hasher.write_f32(high);
         }
+        // Only when on, so that single-critic records keep their hash.
+        if self.twin_critics {
+            hasher.write_str("twin_critics");
+        }
         hasher.finish()
     }
 
@@ -260,6 +283,11 @@ impl AgentConfig {
         if self.n_step > 1 {
             hasher.write_str("n_step");
             hasher.write_u64(self.n_step as u64);
+        }
+        if self.target_noise > 0.0 {
+            hasher.write_str("target_noise");
+            hasher.write_f32(self.target_noise);
+            hasher.write_f32(self.target_noise_clip);
         }
         hasher.finish()
     }

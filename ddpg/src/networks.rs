@@ -95,7 +95,8 @@ impl Actor {
 }
 
 /// The action-value network Q(s, a): observations `[batch, obs_dim]` and actions
-/// `[batch, action_dim]` to values `[batch, 1]`.
+/// `[batch, action_dim]` to values `[batch, 1]`; with `agent.twin_critics`, a second network of
+/// the same shape in `twin` (TD3's clipped double Q).
 #[derive(Module, Debug)]
 pub struct Critic {
     /// obs -> obs hidden 1.
@@ -106,26 +107,75 @@ pub struct Critic {
     pub action_hidden: Linear,
     /// merged hidden -> Q.
     pub output: Linear,
+    /// The second critic (`agent.twin_critics`), initialised from its own draws.
+    pub twin: Option<TwinCritic>,
+}
+
+/// The second critic of `agent.twin_critics`: the first's layers, its own weights.
+#[derive(Module, Debug)]
+pub struct TwinCritic {
+    /// obs -> obs hidden 1.
+    pub obs_hidden_1: Linear,
+    /// obs hidden 1 -> obs hidden 2.
+    pub obs_hidden_2: Linear,
+    /// action -> action hidden.
+    pub action_hidden: Linear,
+    /// merged hidden -> Q.
+    pub output: Linear,
+}
+
+/// The critic's layers: obs -> FC -> ReLU -> FC, action -> FC, added, ReLU -> FC1.
+fn critic_layers(config: &AgentConfig, rng: &mut ChaCha8Rng, device: &Device) -> [Linear; 4] {
+    let [hidden_1, hidden_2] = config.critic_hidden_sizes;
+    [
+        linear_glorot(config.obs_dim, hidden_1, rng, device),
+        linear_glorot(hidden_1, hidden_2, rng, device),
+        linear_glorot(config.action_dim, config.critic_action_hidden_size(), rng, device),
+        linear_glorot(hidden_2, 1, rng, device),
+    ]
+}
+
+fn critic_forward(layers: [&Linear; 4], obs: Tensor<2>, action: Tensor<2>) -> Tensor<2> {
+    let [obs_hidden_1, obs_hidden_2, action_hidden, output] = layers;
+    let obs_path = obs_hidden_2.forward(relu(obs_hidden_1.forward(obs)));
+    let action_path = action_hidden.forward(action);
+    output.forward(relu(obs_path + action_path))
 }
 
 impl Critic {
-    /// A freshly initialised critic for `config`, seeded by `config.seed`.
+    /// A freshly initialised critic for `config`, seeded by `config.seed` (the twin on a stream
+    /// of its own, so the first critic's weights do not depend on the switch).
     pub fn new(config: &AgentConfig, device: &Device) -> Self {
         let mut rng = ChaCha8Rng::seed_from_u64(config.seed);
         rng.set_stream(2);
-        let [hidden_1, hidden_2] = config.critic_hidden_sizes;
-        Self {
-            obs_hidden_1: linear_glorot(config.obs_dim, hidden_1, &mut rng, device),
-            obs_hidden_2: linear_glorot(hidden_1, hidden_2, &mut rng, device),
-            action_hidden: linear_glorot(config.action_dim, config.critic_action_hidden_size(), &mut rng, device),
-            output: linear_glorot(hidden_2, 1, &mut rng, device),
-        }
+        let [obs_hidden_1, obs_hidden_2, action_hidden, output] = critic_layers(config, &mut rng, device);
+        let twin = config.twin_critics.then(|| {
+            let mut rng = ChaCha8Rng::seed_from_u64(config.seed);
+            rng.set_stream(3);
+            let [obs_hidden_1, obs_hidden_2, action_hidden, output] = critic_layers(config, &mut rng, device);
+            TwinCritic { obs_hidden_1, obs_hidden_2, action_hidden, output }
+        });
+        Self { obs_hidden_1, obs_hidden_2, action_hidden, output, twin }
     }
 
-    /// Q(s, a) for a batch: `[batch, obs_dim]`, `[batch, action_dim]` -> `[batch, 1]`.
+    /// Q(s, a) of the first critic for a batch: `[batch, obs_dim]`, `[batch, action_dim]` ->
+    /// `[batch, 1]`.
     pub fn forward(&self, obs: Tensor<2>, action: Tensor<2>) -> Tensor<2> {
-        let obs_path = self.obs_hidden_2.forward(relu(self.obs_hidden_1.forward(obs)));
-        let action_path = self.action_hidden.forward(action);
-        self.output.forward(relu(obs_path + action_path))
+        critic_forward([&self.obs_hidden_1, &self.obs_hidden_2, &self.action_hidden, &self.output], obs, action)
+    }
+
+    /// Q2(s, a) of the twin, `None` without one.
+    pub fn twin_forward(&self, obs: Tensor<2>, action: Tensor<2>) -> Option<Tensor<2>> {
+        let t = self.twin.as_ref()?;
+        Some(critic_forward([&t.obs_hidden_1, &t.obs_hidden_2, &t.action_hidden, &t.output], obs, action))
+    }
+
+    /// min(Q1, Q2)(s, a) with a twin (the clipped double-Q target), else Q(s, a).
+    pub fn forward_min(&self, obs: Tensor<2>, action: Tensor<2>) -> Tensor<2> {
+        let q = self.forward(obs.clone(), action.clone());
+        match self.twin_forward(obs, action) {
+            Some(q2) => q.min_pair(q2),
+            None => q,
+        }
     }
 }

@@ -61,3 +61,13 @@ fn exact_resume_holds_with_gaussian_noise_and_before_any_update() {
 fn exact_resume_holds_for_the_paper_networks() {
     check_exact_resume(&AgentConfig::default(), &NoiseConfig::default(), 5, 5);
 }
+
+#[test]
+fn exact_resume_holds_with_twin_critics_and_target_noise() {
+    let config = AgentConfig { twin_critics: true, target_noise: 0.2, ..small_config(4) };
+    check_exact_resume(&config, &NoiseConfig::default(), 7, 6);
+    // A single-critic checkpoint is not a twin one: the network hash tells them apart.
+    let single = Agent::new(&small_config(4), &NoiseConfig::default()).unwrap();
+    let error = Agent::from_checkpoint_bytes(&config, &NoiseConfig::default(), &single.checkpoint_bytes().unwrap());
+    assert!(matches!(error, Err(ddpg::CheckpointError::NetworkConfigMismatch { .. })), "{error:?}");
+}

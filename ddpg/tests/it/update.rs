@@ -459,3 +459,40 @@ fn importance_weights_scale_the_critic_loss_and_the_update_keeps_td_errors() {
     let unweighted: f64 = td.iter().map(|&t| (t * t) as f64).sum::<f64>() / batch.len() as f64;
     assert!((report.critic_loss as f64 - unweighted).abs() > 1e-3 * unweighted, "the weights changed the loss");
 }
+
+/// TD3's target (agent.twin_critics, agent.target_noise): r + gamma min(Q1', Q2') at mu'(s'),
+/// the noise clipped and the action kept in bounds; the first critic is the single critic's.
+#[test]
+fn twin_critics_take_the_smaller_target_and_target_noise_moves_the_target_action() {
+    let single = small_config(4);
+    let twin = AgentConfig { twin_critics: true, ..single.clone() };
+    let batch = random_minibatch(&single, 64, 8);
+    let one = Agent::new(&single, &NoiseConfig::default()).unwrap();
+    let two = Agent::new(&twin, &NoiseConfig::default()).unwrap();
+    assert_eq!(parameters(one.actor()), parameters(two.actor()));
+    let q1 = one.q_values(&batch.obs, &batch.action, batch.len());
+    assert_eq!(q1, two.q_values(&batch.obs, &batch.action, batch.len()), "the first critic is the single one");
+    let rows = batch.len();
+    let device = Device::flex();
+    let tensor = |v: &[f32], c: usize| Tensor::<2>::from_data(TensorData::new(v.to_vec(), [rows, c]), &device);
+    let next_obs = tensor(&batch.next_obs, single.obs_dim);
+    let next_action = two.target_actor().forward(next_obs.clone());
+    let read = |t: Tensor<2>| t.into_data().to_vec::<f32>().unwrap();
+    let target_q1 = read(two.target_critic().forward(next_obs.clone(), next_action.clone()));
+    let target_q2 = read(two.target_critic().twin_forward(next_obs.clone(), next_action.clone()).expect("a twin"));
+    assert!(target_q1.iter().zip(&target_q2).any(|(a, b)| (a - b).abs() > 1e-3), "the twin has its own weights");
+    let y = two.bellman_targets(&batch);
+    for row in 0..rows {
+        let discount = if batch.terminal[row] { 0.0 } else { twin.gamma };
+        let expected = batch.reward[row] + discount * target_q1[row].min(target_q2[row]);
+        assert!((y[row] - expected).abs() < 1e-5, "row {row}: {} vs {expected}", y[row]);
+    }
+    // Target noise: other targets, the same for the same seed and update count.
+    let noisy = AgentConfig { target_noise: 0.2, target_noise_clip: 0.1, ..single.clone() };
+    let a = Agent::new(&noisy, &NoiseConfig::default()).unwrap();
+    let (ya, y1) = (a.bellman_targets(&batch), one.bellman_targets(&batch));
+    assert_eq!(ya, Agent::new(&noisy, &NoiseConfig::default()).unwrap().bellman_targets(&batch));
+    assert!(ya.iter().zip(&y1).filter(|(a, b)| a != b).count() > rows / 2, "the noise moved few targets");
+    assert!(AgentConfig { target_noise: -0.1, ..single.clone() }.validate().is_err());
+    assert!(AgentConfig { target_noise_clip: 0.0, ..single }.validate().is_err());
+}
