@@ -107,21 +107,9 @@ pub struct Critic {
     pub action_hidden: Linear,
     /// merged hidden -> Q.
     pub output: Linear,
-    /// The second critic (`agent.twin_critics`), initialised from its own draws.
-    pub twin: Option<TwinCritic>,
-}
-
-/// The second critic of `agent.twin_critics`: the first's layers, its own weights.
-#[derive(Module, Debug)]
-pub struct TwinCritic {
-    /// obs -> obs hidden 1.
-    pub obs_hidden_1: Linear,
-    /// obs hidden 1 -> obs hidden 2.
-    pub obs_hidden_2: Linear,
-    /// action -> action hidden.
-    pub action_hidden: Linear,
-    /// merged hidden -> Q.
-    pub output: Linear,
+    /// The second critic (`agent.twin_critics`): the same four layers in the order above, its
+    /// own weights.
+    pub twin: Option<[Linear; 4]>,
 }
 
 /// The critic's layers: obs -> FC -> ReLU -> FC, action -> FC, added, ReLU -> FC1.
@@ -152,8 +140,7 @@ impl Critic {
         let twin = config.twin_critics.then(|| {
             let mut rng = ChaCha8Rng::seed_from_u64(config.seed);
             rng.set_stream(3);
-            let [obs_hidden_1, obs_hidden_2, action_hidden, output] = critic_layers(config, &mut rng, device);
-            TwinCritic { obs_hidden_1, obs_hidden_2, action_hidden, output }
+            critic_layers(config, &mut rng, device)
         });
         Self { obs_hidden_1, obs_hidden_2, action_hidden, output, twin }
     }
@@ -166,8 +153,8 @@ impl Critic {
 
     /// Q2(s, a) of the twin, `None` without one.
     pub fn twin_forward(&self, obs: Tensor<2>, action: Tensor<2>) -> Option<Tensor<2>> {
-        let t = self.twin.as_ref()?;
-        Some(critic_forward([&t.obs_hidden_1, &t.obs_hidden_2, &t.action_hidden, &t.output], obs, action))
+        let twin = self.twin.as_ref()?;
+        Some(critic_forward(twin.each_ref(), obs, action))
     }
 
     /// min(Q1, Q2)(s, a) with a twin (the clipped double-Q target), else Q(s, a).
