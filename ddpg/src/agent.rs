@@ -148,6 +148,9 @@ pub struct ActorStepReport {
     /// The behaviour-cloning term before the step: mean over guided transitions of
     /// `sum ((mu(s) - guide) / half range)^2`; 0 without a guide.
     pub guide_loss: f32,
+    /// Share of the minibatch's rows the guide was cloned on (after `guide_q_filter`); 0
+    /// without a guide.
+    pub guide_share: f32,
     /// L2 norm over all actor gradients before clipping and L2 regularisation.
     pub gradient_norm: f32,
 }
@@ -161,6 +164,8 @@ pub struct UpdateReport {
     pub actor_loss: f32,
     /// The behaviour-cloning term before the step (see [`ActorStepReport::guide_loss`]).
     pub guide_loss: f32,
+    /// Share of rows the guide was cloned on (see [`ActorStepReport::guide_share`]).
+    pub guide_share: f32,
     /// Mean Q(s, a) of the minibatch's own actions before the critic step.
     pub mean_q: f32,
     /// Global L2 norm of the critic gradient before clipping.
@@ -443,6 +448,7 @@ impl Agent {
             critic_loss: critic.loss,
             actor_loss: actor.loss,
             guide_loss: actor.guide_loss,
+            guide_share: actor.guide_share,
             mean_q: critic.mean_q,
             critic_gradient_norm: critic.gradient_norm,
             actor_gradient_norm: actor.gradient_norm,
@@ -505,19 +511,28 @@ impl Agent {
         let Some((guide, mask, guided)) = batch.guide.as_ref() else {
             let scalars = [q_loss.clone().inner()];
             let ([loss], gradient_norm) = self.actor_descend(q_loss, scalars);
-            return ActorStepReport { loss, guide_loss: 0.0, gradient_norm };
+            return ActorStepReport { loss, guide_loss: 0.0, guide_share: 0.0, gradient_norm };
         };
         // Beyond the paper (TD3+BC's form): -mean Q / mean |Q| + weight * the behaviour-cloning
         // term, with mean |Q| a constant, so the weight does not depend on the reward's scale.
-        let q_scale = policy_q.abs().mean().detach().clamp_min(1e-6);
+        let batch_len = policy_q.dims()[0];
+        let q_scale = policy_q.clone().abs().mean().detach().clamp_min(1e-6);
         let half_range: Vec<f32> = self.action_bounds.iter().map(|(low, high)| 0.5 * (high - low)).collect();
         let half_range = self.plain_tensor(&half_range, 1, self.config.action_dim);
         let error = (policy_action - guide.clone()) / half_range;
-        let guide_loss = (error.square().sum_dim(1) * mask.clone()).sum() / *guided as f32;
-        let scalars = [q_loss.clone().inner(), guide_loss.clone().inner()];
+        let (guide_loss, mask) = if self.config.guide_q_filter {
+            // The Q-filter: only the rows where the critic rates the guide above mu(s).
+            let guide_q = frozen_critic.forward(batch.obs.clone(), guide.clone());
+            let mask = mask.clone() * guide_q.greater(policy_q.detach()).float();
+            ((error.square().sum_dim(1) * mask.clone()).sum() / mask.clone().sum().clamp_min(1.0), mask)
+        } else {
+            ((error.square().sum_dim(1) * mask.clone()).sum() / *guided as f32, mask.clone())
+        };
+        let accepted = mask.sum() / batch_len as f32;
+        let scalars = [q_loss.clone().inner(), guide_loss.clone().inner(), accepted.inner()];
         let loss = q_loss / q_scale + guide_loss * self.guide_weight();
-        let ([loss, guide_loss], gradient_norm) = self.actor_descend(loss, scalars);
-        ActorStepReport { loss, guide_loss, gradient_norm }
+        let ([loss, guide_loss, guide_share], gradient_norm) = self.actor_descend(loss, scalars);
+        ActorStepReport { loss, guide_loss, guide_share, gradient_norm }
     }
 
     /// Backward of `loss` into the actor, the per-parameter gradient threshold, an Adam step;

@@ -87,6 +87,12 @@ pub struct AgentConfig {
     /// Updates over which `guide_weight` falls linearly to 0, after which the actor loss is the
     /// paper's again; 0 = the weight stays.
     pub guide_decay_updates: u64,
+    /// Beyond the paper (the Q-filter of Nair et al. 2018): clone the guide only on the rows
+    /// where the critic rates the guide's action above the policy's, `Q(s, guide) > Q(s,
+    /// mu(s))`, so the guide pulls the actor out of a worse local optimum and never away from a
+    /// better one. The learner then also guides rows with the path behind the robot (turning
+    /// towards it), which it leaves out without the filter. Needs `guide_weight` above 0.
+    pub guide_q_filter: bool,
     /// Steps per return, in [1, 64] (the paper: 1). With n above 1 the actors store
     /// `(s_t, a_t, sum_{i<n} gamma^i r_{t+i}, s_{t+n})` and the Bellman target bootstraps with
     /// `gamma^n`.
@@ -123,6 +129,7 @@ impl Default for AgentConfig {
             seed: 0,
             guide_weight: 0.0,
             guide_decay_updates: 0,
+            guide_q_filter: false,
             n_step: 1,
             twin_critics: false,
             target_noise: 0.0,
@@ -213,6 +220,12 @@ impl AgentConfig {
             "in [0, 100]",
             self.guide_weight,
         )?;
+        check(
+            !self.guide_q_filter || self.guide_weight > 0.0,
+            "agent.guide_q_filter",
+            "false unless agent.guide_weight is above 0 (it filters the guide's rows)",
+            self.guide_q_filter,
+        )?;
         check((1..=64).contains(&self.n_step), "agent.n_step", "in [1, 64]", self.n_step)?;
         check((0.0..=10.0).contains(&self.target_noise), "agent.target_noise", "in [0, 10]", self.target_noise)?;
         check(
@@ -279,6 +292,9 @@ impl AgentConfig {
             hasher.write_str("guide");
             hasher.write_f32(self.guide_weight);
             hasher.write_u64(self.guide_decay_updates);
+            if self.guide_q_filter {
+                hasher.write_str("guide_q_filter");
+            }
         }
         if self.n_step > 1 {
             hasher.write_str("n_step");

@@ -13,6 +13,8 @@ pub const CRITIC_LOSS: &str = "explore_learner_critic_loss";
 pub const ACTOR_LOSS: &str = "explore_learner_actor_loss";
 /// Behaviour-cloning term of the newest update (`agent.guide_weight` above 0 only).
 pub const GUIDE_LOSS: &str = "explore_learner_guide_loss";
+/// Share of the newest minibatch's rows the guide was cloned on (`agent.guide_weight` above 0).
+pub const GUIDE_SHARE: &str = "explore_learner_guide_share";
 /// Mean Q(s, a) of the newest minibatch's own actions.
 pub const MEAN_Q: &str = "explore_learner_mean_q";
 /// Time of one update (critic and actor steps, soft update), seconds, histogram.
@@ -94,6 +96,7 @@ pub struct LearnerMetrics {
     pub(crate) critic_loss: Gauge,
     pub(crate) actor_loss: Gauge,
     pub(crate) guide_loss: Gauge,
+    pub(crate) guide_share: Gauge,
     pub(crate) mean_q: Gauge,
     pub(crate) update_seconds: Histogram,
     pub(crate) minibatch_wait_seconds: Histogram,
@@ -114,6 +117,10 @@ impl LearnerMetrics {
         describe_gauge!(
             GUIDE_LOSS,
             "Behaviour-cloning term of the newest update: mean squared distance of mu(s) to the guide action, in half ranges (agent.guide_weight > 0)."
+        );
+        describe_gauge!(
+            GUIDE_SHARE,
+            "Share of the newest minibatch's rows the guide was cloned on, after agent.guide_q_filter (agent.guide_weight > 0)."
         );
         describe_gauge!(MEAN_Q, "Mean Q(s, a) of the newest minibatch's own actions.");
         describe_histogram!(UPDATE_SECONDS, Unit::Seconds, "Time of one DDPG update, seconds.");
@@ -142,6 +149,7 @@ impl LearnerMetrics {
             critic_loss: gauge!(CRITIC_LOSS),
             actor_loss: gauge!(ACTOR_LOSS),
             guide_loss: gauge!(GUIDE_LOSS),
+            guide_share: gauge!(GUIDE_SHARE),
             mean_q: gauge!(MEAN_Q),
             update_seconds: histogram!(UPDATE_SECONDS),
             minibatch_wait_seconds: histogram!(MINIBATCH_WAIT_SECONDS),

@@ -122,6 +122,9 @@ pub struct Trainer {
     round_actors: VecDeque<(u64, Actor)>,
     /// Prioritised replay: where each update's |TD errors| go (`None` with uniform replay).
     priorities: Option<crate::priorities::PrioritySender>,
+    /// With a guide: the sum of the updates' guide shares and their count since the last
+    /// validation round (its log line gives the mean).
+    guide_share: (f64, u64),
 }
 
 impl Trainer {
@@ -156,6 +159,7 @@ impl Trainer {
             started: Instant::now(),
             validator: None,
             round_actors: VecDeque::new(),
+            guide_share: (0.0, 0),
             priorities: None,
         };
         trainer.report(false);
@@ -209,6 +213,14 @@ impl Trainer {
             best,
             "validation"
         );
+        let (share_sum, updates) = std::mem::take(&mut self.guide_share);
+        if updates > 0 {
+            tracing::info!(
+                share = format!("{:.1} %", 100.0 * share_sum / updates as f64),
+                updates,
+                "guide rows cloned"
+            );
+        }
         Ok(())
     }
 
@@ -365,7 +377,9 @@ impl Trainer {
         }
         // decode_batch cleared the guide; past guide_decay_updates there is none to fill.
         if let Some(guide) = self.config.guide.as_ref().filter(|_| self.agent.guide_weight() > 0.0) {
-            fill_guide(guide, agent.obs_dim, &mut self.minibatch);
+            // With the Q-filter the critic, not the path-behind rule, decides where turning
+            // towards the path is worth cloning.
+            fill_guide(guide, agent.obs_dim, agent.guide_q_filter, &mut self.minibatch);
         }
         self.metrics.observe_policy_lag(self.updates(), &batch.policy_version);
         let learner = &self.config.learner;
@@ -388,6 +402,8 @@ impl Trainer {
         self.metrics.actor_loss.set(report.actor_loss as f64);
         if self.config.guide.is_some() {
             self.metrics.guide_loss.set(report.guide_loss as f64);
+            self.metrics.guide_share.set(report.guide_share as f64);
+            self.guide_share = (self.guide_share.0 + report.guide_share as f64, self.guide_share.1 + 1);
         }
         self.metrics.mean_q.set(report.mean_q as f64);
         if !(report.critic_loss.is_finite() && report.actor_loss.is_finite()) {
@@ -480,12 +496,14 @@ pub fn write_summary(run_dir: &Path, summary: &LearnerSummary) -> anyhow::Result
 }
 
 /// Writes `guide`'s action and mask for every transition of `batch` (an unguided row, one whose
-/// features show no frontier or with an obstacle close ahead, gets `[0, 0]` and mask 0).
-pub fn fill_guide(guide: &sim::explore::FeatureGuide, obs_dim: usize, batch: &mut Minibatch) {
+/// features show no frontier, an obstacle close ahead or, unless `path_behind_too`, the path
+/// behind the robot, gets `[0, 0]` and mask 0).
+pub fn fill_guide(guide: &sim::explore::FeatureGuide, obs_dim: usize, path_behind_too: bool, batch: &mut Minibatch) {
     batch.guide.clear();
     batch.guide_mask.clear();
     for obs in batch.obs.chunks_exact(obs_dim) {
-        let action = guide.action(obs).filter(|_| guide.is_clear(obs));
+        let clear = if path_behind_too { guide.is_clear_ahead(obs) } else { guide.is_clear(obs) };
+        let action = guide.action(obs).filter(|_| clear);
         let (action, mask) = action.map_or(([0.0, 0.0], 0.0), |a| (a, 1.0));
         batch.guide.extend_from_slice(&action);
         batch.guide_mask.push(mask);

@@ -187,7 +187,13 @@ impl FeatureGuide {
     /// left, right, left, ... on the spot).
     pub fn is_clear(&self, obs: &[f32]) -> bool {
         let ahead = obs[self.first + 1] >= 0.0; // cos of the bearing
-        ahead && obs[self.cone.0..self.cone.1].iter().all(|&r| r as f64 * self.max_range_m >= GUIDE_CLEAR_M)
+        ahead && self.is_clear_ahead(obs)
+    }
+
+    /// The first half of [`FeatureGuide::is_clear`]: nothing within [`GUIDE_CLEAR_M`] in the
+    /// cone, wherever the path is.
+    pub fn is_clear_ahead(&self, obs: &[f32]) -> bool {
+        obs[self.cone.0..self.cone.1].iter().all(|&r| r as f64 * self.max_range_m >= GUIDE_CLEAR_M)
     }
 
     /// The follower's `[v, w]` for one observation, `None` when the features show no frontier

@@ -477,7 +477,7 @@ fn twin_critics_take_the_smaller_target_and_target_noise_moves_the_target_action
     let tensor = |v: &[f32], c: usize| Tensor::<2>::from_data(TensorData::new(v.to_vec(), [rows, c]), &device);
     let next_obs = tensor(&batch.next_obs, single.obs_dim);
     let next_action = two.target_actor().forward(next_obs.clone());
-    let read = |t: Tensor<2>| t.into_data().to_vec::<f32>().unwrap();
+    let read = |t: Tensor<2>| t.into_data().try_to_vec::<f32>().unwrap();
     let target_q1 = read(two.target_critic().forward(next_obs.clone(), next_action.clone()));
     let target_q2 = read(two.target_critic().twin_forward(next_obs.clone(), next_action.clone()).expect("a twin"));
     assert!(target_q1.iter().zip(&target_q2).any(|(a, b)| (a - b).abs() > 1e-3), "the twin has its own weights");
@@ -495,4 +495,38 @@ fn twin_critics_take_the_smaller_target_and_target_noise_moves_the_target_action
     assert!(ya.iter().zip(&y1).filter(|(a, b)| a != b).count() > rows / 2, "the noise moved few targets");
     assert!(AgentConfig { target_noise: -0.1, ..single.clone() }.validate().is_err());
     assert!(AgentConfig { target_noise_clip: 0.0, ..single }.validate().is_err());
+}
+
+/// The Q-filter (agent.guide_q_filter): the guide is cloned only on the guided rows where the
+/// critic rates its action above mu(s); without the filter on every guided row.
+#[test]
+fn the_q_filter_clones_the_guide_only_where_the_critic_rates_it_higher() {
+    let config = AgentConfig { guide_weight: 5.0, guide_q_filter: true, ..small_config(4) };
+    let mut batch = random_minibatch(&config, 64, 11);
+    let rows = batch.len();
+    // The guide: each row's own (random) action; every fourth row unguided.
+    batch.guide = batch.action.clone();
+    batch.guide_mask = (0..rows).map(|row| if row % 4 == 3 { 0.0 } else { 1.0 }).collect();
+    let trained = |config: &AgentConfig| {
+        let mut agent = Agent::new(config, &NoiseConfig::default()).unwrap();
+        for _ in 0..20 {
+            agent.critic_step(&batch);
+        }
+        agent
+    };
+    let mut agent = trained(&config);
+    let q_guide = agent.q_values(&batch.obs, &batch.guide, rows);
+    let q_policy = agent.q_values_of_policy(&batch.obs, rows);
+    let better = (0..rows).filter(|&row| batch.guide_mask[row] > 0.0 && q_guide[row] > q_policy[row]).count();
+    assert!(better > 0 && better < 48, "want rows both ways, {better} of 48 guided rows rate the guide higher");
+    let report = agent.actor_step(&batch);
+    assert!((report.guide_share - better as f32 / rows as f32).abs() < 1e-6, "{report:?}, {better} rows");
+    assert!(report.guide_loss > 0.0, "{report:?}");
+
+    let unfiltered = AgentConfig { guide_q_filter: false, ..config.clone() };
+    assert_eq!(trained(&unfiltered).actor_step(&batch).guide_share, 0.75);
+    // Part of the training hash; refused without a guide weight, naming the field.
+    assert_ne!(config.training_config_hash(), unfiltered.training_config_hash());
+    let error = AgentConfig { guide_weight: 0.0, ..config }.validate().unwrap_err();
+    assert_eq!(error.field, "agent.guide_q_filter");
 }

@@ -45,6 +45,8 @@ fn a_guide_weight_needs_the_frontier_features() {
     check("", &["agent.guide_weight=-1"], &["agent.guide_weight", "in [0, 100]"]);
     let with_features = ["observation.frontier=true", "agent.obs_dim=7", "agent.guide_weight=0.1"];
     check("", &with_features, &[]);
+    check("", &[&with_features[..], &["agent.guide_q_filter=true"]].concat(), &[]);
+    check("", &["agent.guide_q_filter=true"], &["agent.guide_q_filter", "unless agent.guide_weight is above 0"]);
     let text = crate::tiny_config_text("127.0.0.1:1");
     let overrides: Vec<String> = with_features.iter().map(|s| s.to_string()).collect();
     assert!(LearnerConfig::parse(&text, "run.toml", &overrides).unwrap().guide.is_some());

@@ -161,6 +161,13 @@ fn the_feature_guide_alone_explores_the_room_and_reads_the_features_as_the_follo
     // 0.3 rad right (step_s 1 s): w takes the error away in one period, v by its cosine.
     let [v, w] = guide.action(&with_features([-(0.3f32.sin()), 0.3f32.cos(), 0.5])).unwrap();
     assert!((w + 0.3).abs() < 1e-5 && (v - v_max * 0.3f32.cos()).abs() < 1e-5, "{v} {w}");
+    // Clear: beams at half range (2 m) in the cone; the path behind only fails is_clear.
+    let behind = with_features([-0.5, -0.866, 0.5]);
+    assert!(guide.is_clear(&with_features([0.0, 1.0, 0.5])));
+    assert!(!guide.is_clear(&behind) && guide.is_clear_ahead(&behind));
+    let mut blocked = with_features([0.0, 1.0, 0.5]);
+    blocked[beams / 2] = 0.1; // 0.41 m straight ahead
+    assert!(!guide.is_clear(&blocked) && !guide.is_clear_ahead(&blocked));
     // Driving by the guide alone (observation in, action out) explores the room.
     for seed in [2, 8] {
         let mut env = Env::with_map(&config, small_room(seed));
