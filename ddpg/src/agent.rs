@@ -388,21 +388,16 @@ impl Agent {
         self.config.guide_weight * left as f32
     }
 
-    /// The guide, its mask and the number of guided transitions, when the behaviour-cloning term
-    /// is on and `batch` has at least one guided transition.
-    fn guide_tensors(&self, batch: &Minibatch) -> Option<(Tensor<2>, Tensor<2>, usize)> {
-        if self.guide_weight() <= 0.0 || batch.guide.is_empty() {
-            return None;
-        }
-        let guided = batch.guide_mask.iter().filter(|&&m| m > 0.0).count();
-        if guided == 0 {
+    /// The guide and its mask, when the behaviour-cloning term is on and `batch` has at least one
+    /// guided transition.
+    fn guide_tensors(&self, batch: &Minibatch) -> Option<(Tensor<2>, Tensor<2>)> {
+        if self.guide_weight() <= 0.0 || !batch.guide_mask.iter().any(|&m| m > 0.0) {
             return None;
         }
         let len = batch.len();
         Some((
             self.plain_tensor(&batch.guide, len, self.config.action_dim),
             self.plain_tensor(&batch.guide_mask, len, 1),
-            guided,
         ))
     }
 
@@ -508,7 +503,7 @@ impl Agent {
         let policy_action = self.actor.forward(batch.obs.clone()); // mu(s)
         let policy_q = frozen_critic.forward(batch.obs.clone(), policy_action.clone()); // Q(s, mu(s))
         let q_loss = policy_q.clone().mean().neg(); // Eq. 5: ascend 1/N sum Q(s, mu(s))
-        let Some((guide, mask, guided)) = batch.guide.as_ref() else {
+        let Some((guide, mask)) = batch.guide.as_ref() else {
             let scalars = [q_loss.clone().inner()];
             let ([loss], gradient_norm) = self.actor_descend(q_loss, scalars);
             return ActorStepReport { loss, guide_loss: 0.0, guide_share: 0.0, gradient_norm };
@@ -520,14 +515,15 @@ impl Agent {
         let half_range: Vec<f32> = self.action_bounds.iter().map(|(low, high)| 0.5 * (high - low)).collect();
         let half_range = self.plain_tensor(&half_range, 1, self.config.action_dim);
         let error = (policy_action - guide.clone()) / half_range;
-        let (guide_loss, mask) = if self.config.guide_q_filter {
+        let mask = if self.config.guide_q_filter {
             // The Q-filter: only the rows where the critic rates the guide above mu(s).
             let guide_q = frozen_critic.forward(batch.obs.clone(), guide.clone());
-            let mask = mask.clone() * guide_q.greater(policy_q.detach()).float();
-            ((error.square().sum_dim(1) * mask.clone()).sum() / mask.clone().sum().clamp_min(1.0), mask)
+            mask.clone() * guide_q.greater(policy_q.detach()).float()
         } else {
-            ((error.square().sum_dim(1) * mask.clone()).sum() / *guided as f32, mask.clone())
+            mask.clone()
         };
+        // Mean over the rows cloned (a 0/1 mask: its sum is their count, exactly).
+        let guide_loss = (error.square().sum_dim(1) * mask.clone()).sum() / mask.clone().sum().clamp_min(1.0);
         let accepted = mask.sum() / batch_len as f32;
         let scalars = [q_loss.clone().inner(), guide_loss.clone().inner(), accepted.inner()];
         let loss = q_loss / q_scale + guide_loss * self.guide_weight();
@@ -565,9 +561,9 @@ struct BatchTensors {
     next_obs: Tensor<2>,
     /// `gamma * (1 - terminal)` per transition, `[len, 1]`.
     discount: Tensor<2>,
-    /// Guide actions `[len, action_dim]`, mask `[len, 1]` and the count of guided rows, when the
-    /// behaviour-cloning term is on.
-    guide: Option<(Tensor<2>, Tensor<2>, usize)>,
+    /// Guide actions `[len, action_dim]` and mask `[len, 1]`, when the behaviour-cloning term is
+    /// on.
+    guide: Option<(Tensor<2>, Tensor<2>)>,
     /// Importance weights `[len, 1]` (prioritised replay), or `None`: every row weighs 1.
     weight: Option<Tensor<2>>,
 }
