@@ -25,6 +25,6 @@ for checkpoint in "$run"/rounds/ckpt-*.bin; do
     cat "$errors" >&2
     exit 1
   fi
-  groups=$(awk '$1 == "ddpg" { printf "| %-24s ", $4 ", " $8 ", " $12 }' <<<"$table")
+  groups=$(awk '$1 == "ddpg" { printf "| %-24s ", $4 ", " $8 ", " $13 }' <<<"$table")
   printf '%-9s %-22s %s\n' "$updates" "$validation" "$groups"
 done

@@ -81,6 +81,9 @@ pub struct EpisodeResult {
     pub steps_to_90: Option<u32>,
     /// First step at which coverage reached 99 % (None: never).
     pub steps_to_99: Option<u32>,
+    /// Metres driven when coverage first reached 95 % (None: never): the obstacles room's target,
+    /// and where the last few per cent's clean-up starts (`distance_m` minus this is its cost).
+    pub metres_to_95: Option<f64>,
     /// The path picture (PNG), when asked for.
     #[serde(skip)]
     pub figure_png: Option<Vec<u8>>,
@@ -97,7 +100,7 @@ pub fn run_episode(
     controller: &mut dyn Explorer,
 ) -> anyhow::Result<EpisodeResult> {
     let mut env = Env::new(config, spec.source.clone())?;
-    let (mut to_90, mut to_99) = (None, None);
+    let (mut to_90, mut to_99, mut metres_95) = (None, None, None);
     let mut recorder = None;
     let mut record_error = None;
     let mut steps_csv = spec.trace.then(String::new);
@@ -122,6 +125,9 @@ pub fn run_episode(
         Some((action, outcome)) => {
             if to_90.is_none() && outcome.info.coverage >= 0.9 {
                 to_90 = Some(outcome.info.step_index);
+            }
+            if metres_95.is_none() && outcome.info.coverage >= 0.95 {
+                metres_95 = Some(env.episode().distance_m);
             }
             if to_99.is_none() && outcome.info.coverage >= 0.99 {
                 to_99 = Some(outcome.info.step_index);
@@ -163,6 +169,7 @@ pub fn run_episode(
         end: stats.end.map(|e| e.as_str()).unwrap_or("none").to_string(),
         steps_to_90: to_90,
         steps_to_99: to_99,
+        metres_to_95: metres_95,
         figure_png,
         steps_csv,
     })
@@ -234,6 +241,10 @@ pub struct GroupSummary {
     pub steps_to_90_mean: Option<f64>,
     /// Mean steps to 99 % over the episodes that reached it.
     pub steps_to_99_mean: Option<f64>,
+    /// Mean metres to 95 % over the episodes that reached it.
+    pub metres_to_95_mean: Option<f64>,
+    /// Mean metres driven after reaching 95 %, over the same episodes.
+    pub metres_after_95_mean: Option<f64>,
 }
 
 /// Per-group aggregates, groups in first-seen order.
@@ -250,8 +261,8 @@ pub fn summarize(results: &[EpisodeResult]) -> Vec<GroupSummary> {
             let rs: Vec<&EpisodeResult> = results.iter().filter(|r| r.group == group).collect();
             let n = rs.len() as f64;
             let mean = |f: &dyn Fn(&EpisodeResult) -> f64| rs.iter().map(|r| f(r)).sum::<f64>() / n;
-            let mean_some = |f: &dyn Fn(&EpisodeResult) -> Option<u32>| {
-                let v: Vec<f64> = rs.iter().filter_map(|r| f(r)).map(f64::from).collect();
+            let mean_some = |f: &dyn Fn(&EpisodeResult) -> Option<f64>| {
+                let v: Vec<f64> = rs.iter().filter_map(|r| f(r)).collect();
                 (!v.is_empty()).then(|| v.iter().sum::<f64>() / v.len() as f64)
             };
             GroupSummary {
@@ -265,8 +276,10 @@ pub fn summarize(results: &[EpisodeResult]) -> Vec<GroupSummary> {
                 collision_rate: mean(&|r| r.collided as u8 as f64),
                 coverage_pct_per_m: 100.0 * mean(&|r| r.coverage) / mean(&|r| r.distance_m).max(1e-9),
                 reached_99: mean(&|r| (r.steps_to_99.is_some()) as u8 as f64),
-                steps_to_90_mean: mean_some(&|r| r.steps_to_90),
-                steps_to_99_mean: mean_some(&|r| r.steps_to_99),
+                steps_to_90_mean: mean_some(&|r| r.steps_to_90.map(f64::from)),
+                steps_to_99_mean: mean_some(&|r| r.steps_to_99.map(f64::from)),
+                metres_to_95_mean: mean_some(&|r| r.metres_to_95),
+                metres_after_95_mean: mean_some(&|r| r.metres_to_95.map(|m| r.distance_m - m)),
             }
         })
         .collect()
@@ -281,13 +294,25 @@ pub fn summary_table(controller: &str, summaries: &[GroupSummary]) -> String {
     let mut s = String::new();
     let _ = writeln!(
         s,
-        "{:<18} {:<12} {:>4} {:>8} {:>8} {:>8} {:>7} {:>7} {:>6} {:>6} {:>6} {:>7}",
-        "controller", "maps", "eps", "cov_mean", "cov_min", "return", "steps", "metres", "coll%", "t90", "t99", "%/m"
+        "{:<18} {:<12} {:>4} {:>8} {:>8} {:>8} {:>7} {:>7} {:>6} {:>6} {:>6} {:>6} {:>7}",
+        "controller",
+        "maps",
+        "eps",
+        "cov_mean",
+        "cov_min",
+        "return",
+        "steps",
+        "metres",
+        "m>95",
+        "coll%",
+        "t90",
+        "t99",
+        "%/m"
     );
     for g in summaries {
         let _ = writeln!(
             s,
-            "{:<18} {:<12} {:>4} {:>7.2}% {:>7.2}% {:>8.1} {:>7.1} {:>7.1} {:>5.1}% {:>6} {:>6} {:>7.3}",
+            "{:<18} {:<12} {:>4} {:>7.2}% {:>7.2}% {:>8.1} {:>7.1} {:>7.1} {:>6} {:>5.1}% {:>6} {:>6} {:>7.3}",
             controller,
             g.group,
             g.episodes,
@@ -296,6 +321,7 @@ pub fn summary_table(controller: &str, summaries: &[GroupSummary]) -> String {
             g.return_mean,
             g.steps_mean,
             g.distance_mean_m,
+            g.metres_after_95_mean.map(|m| format!("{m:.1}")).unwrap_or_else(|| "-".into()),
             100.0 * g.collision_rate,
             opt(g.steps_to_90_mean),
             opt(g.steps_to_99_mean),
@@ -336,13 +362,13 @@ pub fn episode_table(results: &[EpisodeResult]) -> String {
 /// CSV of the episodes (header first).
 pub fn episodes_csv(results: &[EpisodeResult]) -> String {
     let mut s = String::from(
-        "group,map,start,seed,start_x_m,start_y_m,start_theta_rad,coverage,return,steps,distance_m,collisions,end,steps_to_90,steps_to_99\n",
+        "group,map,start,seed,start_x_m,start_y_m,start_theta_rad,coverage,return,steps,distance_m,collisions,end,steps_to_90,steps_to_99,metres_to_95\n",
     );
     for r in results {
         let o = |v: Option<u32>| v.map(|v| v.to_string()).unwrap_or_default();
         let _ = writeln!(
             s,
-            "{},{},{},{},{:.3},{:.3},{:.4},{:.6},{:.4},{},{:.3},{},{},{},{}",
+            "{},{},{},{},{:.3},{:.3},{:.4},{:.6},{:.4},{},{:.3},{},{},{},{},{}",
             r.group,
             r.map,
             r.start,
@@ -357,7 +383,8 @@ pub fn episodes_csv(results: &[EpisodeResult]) -> String {
             r.collisions,
             r.end,
             o(r.steps_to_90),
-            o(r.steps_to_99)
+            o(r.steps_to_99),
+            r.metres_to_95.map(|m| format!("{m:.3}")).unwrap_or_default()
         );
     }
     s

@@ -111,10 +111,15 @@ fn episode_numbers_equal_stepping_the_env_by_hand() {
     env.reset(s.seed, &s.start).unwrap();
     let mut explorer = sim::explore::RandomWalk::default();
     explorer.reset(&env, s.seed);
-    let mut total = 0.0;
+    let (mut total, mut metres_95) = (0.0, None);
     while env.episode().end.is_none() {
         total += env.step(explorer.act(&env)).unwrap().reward;
+        if metres_95.is_none() && env.coverage() >= 0.95 {
+            metres_95 = Some(env.episode().distance_m);
+        }
     }
+    assert!(metres_95.is_some_and(|m| m > 0.0), "the walk drives to 95 %: {metres_95:?}");
+    assert_eq!(result.metres_to_95, metres_95);
     assert_eq!(result.steps, env.episode().steps);
     assert!((result.return_sum - total).abs() < 1e-9);
     assert_eq!(result.coverage, env.coverage());
@@ -135,6 +140,9 @@ fn summaries_aggregate_per_group() {
     assert_eq!(g.collision_rate, 0.5);
     assert_eq!(g.reached_99, 0.5);
     assert_eq!(g.steps_to_99_mean, Some(a.steps_to_99.unwrap() as f64));
+    // Only the spin reaches 95 %, without driving.
+    assert_eq!((a.metres_to_95, b.metres_to_95), (Some(0.0), None));
+    assert_eq!((g.metres_to_95_mean, g.metres_after_95_mean), (Some(0.0), Some(0.0)));
     let table = eval::summary_table("x", &s);
     assert!(table.contains("room") && table.contains("50.0%"), "{table}");
     let csv = eval::episodes_csv(&[a, b]);
