@@ -523,8 +523,9 @@ impl Agent {
             mask.clone()
         };
         // Mean over the rows cloned (a 0/1 mask: its sum is their count, exactly).
-        let guide_loss = (error.square().sum_dim(1) * mask.clone()).sum() / mask.clone().sum().clamp_min(1.0);
-        let accepted = mask.sum() / batch_len as f32;
+        let cloned = mask.clone().sum();
+        let guide_loss = (error.square().sum_dim(1) * mask).sum() / cloned.clone().clamp_min(1.0);
+        let accepted = cloned / batch_len as f32;
         let scalars = [q_loss.clone().inner(), guide_loss.clone().inner(), accepted.inner()];
         let loss = q_loss / q_scale + guide_loss * self.guide_weight();
         let ([loss, guide_loss, guide_share], gradient_norm) = self.actor_descend(loss, scalars);
