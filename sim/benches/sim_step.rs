@@ -3,6 +3,9 @@
 //! Prints `BENCH <name> <median>` lines: rates per CPU-second of the stepping thread (robust to
 //! other load on the machine) and per wall-second; also counts heap allocations inside `step`.
 //!
+//! `sim_step_default_toml` steps with configs/default.toml's sim sections (frontier features on;
+//! `--default-toml` runs that one alone).
+//!
 //! Run: `cargo bench -p sim --bench sim_step`
 
 use sim::config::SimConfig;
@@ -147,11 +150,21 @@ fn main() {
     let quick = std::env::args().any(|a| a == "--quick");
     let (steps, reps) = if quick { (20_000, 3) } else { (200_000, 7) };
     let default = SimConfig::default();
+    // configs/default.toml's sim sections: the frontier features plan on the robot's map every
+    // step (the actor's step as training runs it).
+    let file = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../configs/default.toml");
+    let trained = SimConfig::from_file(&file, &["agent", "noise", "run", "actor", "replay", "learner"])
+        .expect("configs/default.toml");
+    if std::env::args().any(|a| a == "--default-toml") {
+        bench_single("sim_step_default_toml", &trained, steps / 4, reps);
+        return;
+    }
     bench_single("sim_step", &default, steps, reps);
     if std::env::args().any(|a| a == "--single") {
         return;
     }
     bench_single("sim_step_paper_period", &SimConfig::paper(), steps, reps);
+    bench_single("sim_step_default_toml", &trained, steps / 4, reps);
     for (k, threads) in [(16, 1), (16, 2)] {
         bench_batch(&default, k, threads, steps / 16 / 2, reps);
     }

@@ -212,6 +212,9 @@ struct FrontierFeatures {
     progress_m: f64,
     /// The path point the features point at (`None` with no frontier to go to).
     target: Option<Point2<f64>>,
+    /// Whether `planner` holds the map as of the last scan, so the next scan's cells suffice
+    /// to update it (`Planner::update_cells`); cleared by `reset`.
+    synced: bool,
 }
 
 impl Env {
@@ -236,6 +239,7 @@ impl Env {
                 progress: GoalProgress::default(),
                 progress_m: 0.0,
                 target: None,
+                synced: false,
             })
         });
         Ok(Self {
@@ -298,6 +302,7 @@ impl Env {
             f.steps_at_goal = 0;
             f.progress.reset();
             f.progress_m = 0.0;
+            f.synced = false;
         }
         self.scan();
         self.set_previous_action(0.0, 0.0);
@@ -409,14 +414,24 @@ impl Env {
         let Some(f) = self.frontier.as_deref_mut() else { return };
         let o = &self.config.observation;
         let at = Point2::from(self.pose.translation.vector);
-        f.planner.update(&self.map);
+        if f.synced {
+            f.planner.update_cells(&self.map, self.map.last_scan_cells());
+        } else {
+            f.planner.update(&self.map);
+            f.synced = true;
+        }
         let mut features = crate::config::NO_FRONTIER_FEATURES;
         f.target = None;
         let mut before = f.goal.and_then(|g| f.planner.distance_m(g));
         f.progress_m = 0.0;
         // Bounded: each round drops a frontier or ends the loop.
         for _ in 0..4 {
-            f.planner.search(&at, false);
+            if o.frontier_sectors > 0 {
+                f.planner.search(&at, false);
+            } else {
+                // As far as the sticky choice and the previous goal's distance need.
+                f.planner.search_near(&at, f.goal, crate::explore::STICKY_MARGIN_M);
+            }
             if let Some(before) = before.take() {
                 // The previous goal's distance now, bounded by one period at full speed.
                 let bound = self.config.robot.v_max_mps.abs() * self.config.robot.step_s;

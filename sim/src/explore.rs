@@ -316,7 +316,7 @@ impl FrontierExplorer {
         let at = Point2::from(env.pose().translation.vector);
         match self.choice {
             FrontierChoice::Nearest => {
-                self.planner.search(&at, false);
+                self.planner.search_near(&at, self.goal, STICKY_MARGIN_M);
                 self.planner.nearest_frontier_sticky(self.goal, STICKY_MARGIN_M)
             }
             FrontierChoice::Largest => {

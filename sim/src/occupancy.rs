@@ -63,6 +63,8 @@ pub struct OccupancyMap {
     /// Cells touched by the pending scan, each once (`touched_len` of them).
     touched: Vec<u32>,
     touched_len: usize,
+    /// Cells the last applied scan updated: `touched[..last_scan_len]`.
+    last_scan_len: usize,
     tag: u32,
     miss: i16,
     hit: i16,
@@ -110,6 +112,7 @@ impl OccupancyMap {
             // One spare slot: the beam loop writes an index before deciding to keep it.
             touched: vec![0; cells + 1],
             touched_len: 0,
+            last_scan_len: 0,
             tag: 1,
             miss: q(config.p_miss),
             hit: q(config.p_hit),
@@ -155,6 +158,7 @@ impl OccupancyMap {
         }
         self.word.copy_from_slice(&self.base_words);
         self.touched_len = 0;
+        self.last_scan_len = 0;
         self.tag = 1;
         self.observed_cells = 0;
         self.covered_cells = 0;
@@ -198,6 +202,13 @@ impl OccupancyMap {
         } else {
             crate::plan::CellClass::Free
         }
+    }
+
+    /// The cells the last applied scan updated (each once; empty after a reset): every cell
+    /// whose state changed since the scan before it is among them
+    /// ([`crate::plan::Planner::update_cells`]). Valid until the next scan marks a cell.
+    pub fn last_scan_cells(&self) -> &[u32] {
+        &self.touched[..self.last_scan_len]
     }
 
     /// Number of cells updated at least once.
@@ -341,6 +352,7 @@ impl OccupancyMap {
         self.mass -= update.explored;
         self.observed_cells += update.cells_first_seen as usize;
         self.covered_cells += covered as usize;
+        self.last_scan_len = self.touched_len;
         self.touched_len = 0;
         self.tag += 1;
         if self.tag == TAG_MAX {

@@ -71,6 +71,17 @@ pub const UNREACHED: u32 = u32::MAX;
 /// radius, coarse cells): the inflation is conservative, so the robot may stand inside it.
 const ESCAPE_RADIUS: i64 = 2;
 
+/// Where a search stops.
+#[derive(Debug, Clone, Copy)]
+enum Until {
+    /// Every reachable cell.
+    All,
+    /// The first frontier popped.
+    FirstFrontier,
+    /// Every cell up to the first frontier's distance plus `margin` (chamfer units), and `keep`.
+    NearFrontier { keep: Option<usize>, margin: u32 },
+}
+
 /// A frontier cluster: 8-connected frontier cells.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Frontier {
@@ -97,8 +108,20 @@ pub struct Planner {
     traversable: Vec<bool>,
     blacklisted: Vec<bool>,
     closed: Vec<bool>,
+    /// Per search: `passable` of every cell (traversable, or the start's escape area).
+    passable: Vec<bool>,
+    /// Per update: whether a row-neighbour (or the cell) is occupied or off the grid.
+    row_blocked: Vec<bool>,
+    /// Coarse column of every fine column.
+    coarse_column: Vec<u32>,
+    /// Per incremental update: the coarse cells to rebuild, each once (then those whose
+    /// `occupied` changed).
+    dirty: Vec<bool>,
+    dirty_cells: Vec<u32>,
     dist: Vec<u32>,
     parent: Vec<u32>,
+    /// The cells the last search finished (popped with their final distance), in that order.
+    visited: Vec<u32>,
     buckets: [Vec<u32>; BUCKETS],
     start: usize,
 }
@@ -124,8 +147,14 @@ impl Planner {
             traversable: vec![false; n],
             blacklisted: vec![false; n],
             closed: vec![false; n],
+            passable: vec![false; n],
+            row_blocked: vec![false; n],
+            coarse_column: (0..truth.width()).map(|fx| (fx / factor) as u32).collect(),
+            dirty: vec![false; n],
+            dirty_cells: Vec::new(),
             dist: vec![UNREACHED; n],
             parent: vec![u32::MAX; n],
+            visited: Vec::with_capacity(n),
             buckets: Default::default(),
             start: 0,
         }
@@ -166,8 +195,8 @@ impl Planner {
         for fy in 0..self.fine_height {
             let row = (fy / f) * self.width;
             let base = fy * self.fine_width;
-            for fx in 0..self.fine_width {
-                let c = row + fx / f;
+            for (fx, &column) in self.coarse_column.iter().enumerate() {
+                let c = row + column as usize;
                 match map.class(base + fx) {
                     CellClass::Unknown => self.unknown[c] += 1,
                     CellClass::Occupied => self.occupied[c] = true,
@@ -175,21 +204,84 @@ impl Planner {
                 }
             }
         }
-        let (w, h) = (self.width as i64, self.height as i64);
+        // A cell is blocked when any cell of its 3 x 3 block is occupied or off the grid: the
+        // rows' 1 x 3 blocks first, then three of them stacked.
+        let (w, h) = (self.width, self.height);
         for y in 0..h {
+            let r = y * w;
             for x in 0..w {
-                let mut blocked = false;
-                'n: for dy in -1..=1 {
-                    for dx in -1..=1 {
-                        let (nx, ny) = (x + dx, y + dy);
-                        if nx < 0 || ny < 0 || nx >= w || ny >= h || self.occupied[(ny * w + nx) as usize] {
-                            blocked = true;
-                            break 'n;
-                        }
+                self.row_blocked[r + x] = x == 0
+                    || x + 1 == w
+                    || self.occupied[r + x - 1]
+                    || self.occupied[r + x]
+                    || self.occupied[r + x + 1];
+            }
+        }
+        for y in 0..h {
+            let r = y * w;
+            for x in 0..w {
+                let c = r + x;
+                let blocked =
+                    y == 0 || y + 1 == h || self.row_blocked[c - w] || self.row_blocked[c] || self.row_blocked[c + w];
+                self.traversable[c] = !blocked && !self.closed[c];
+            }
+        }
+    }
+
+    /// [`Planner::update`] for a map that changed only at the fine `cells` since the last update
+    /// (full or incremental) of this planner: rebuilds their coarse cells and the
+    /// traversability around them, O(cells) instead of O(map). The same grid as a full update.
+    pub fn update_cells(&mut self, map: &OccupancyMap, cells: &[u32]) {
+        debug_assert!(map.width() == self.fine_width && map.height() == self.fine_height);
+        let f = self.factor;
+        self.dirty_cells.clear();
+        for &cell in cells {
+            let (fx, fy) = (cell as usize % self.fine_width, cell as usize / self.fine_width);
+            let c = (fy / f) * self.width + self.coarse_column[fx] as usize;
+            if !self.dirty[c] {
+                self.dirty[c] = true;
+                self.dirty_cells.push(c as u32);
+            }
+        }
+        // Only a change of `occupied` moves traversability: keep those cells in the list.
+        let mut changed = 0;
+        for i in 0..self.dirty_cells.len() {
+            let c = self.dirty_cells[i] as usize;
+            self.dirty[c] = false;
+            let (cx, cy) = (c % self.width, c / self.width);
+            let (mut occupied, mut unknown) = (false, 0u8);
+            for fy in cy * f..((cy + 1) * f).min(self.fine_height) {
+                let base = fy * self.fine_width;
+                for fx in cx * f..((cx + 1) * f).min(self.fine_width) {
+                    match map.class(base + fx) {
+                        CellClass::Unknown => unknown += 1,
+                        CellClass::Occupied => occupied = true,
+                        CellClass::Free => {}
                     }
                 }
-                let c = (y * w + x) as usize;
-                self.traversable[c] = !blocked && !self.closed[c];
+            }
+            if self.occupied[c] != occupied {
+                self.occupied[c] = occupied;
+                self.dirty_cells[changed] = c as u32;
+                changed += 1;
+            }
+            self.unknown[c] = unknown;
+        }
+        self.dirty_cells.truncate(changed);
+        let (w, h) = (self.width as i64, self.height as i64);
+        for i in 0..self.dirty_cells.len() {
+            let c = self.dirty_cells[i] as usize;
+            let (cx, cy) = ((c % self.width) as i64, (c / self.width) as i64);
+            for y in (cy - 1).max(0)..=(cy + 1).min(h - 1) {
+                for x in (cx - 1).max(0)..=(cx + 1).min(w - 1) {
+                    let blocked = x == 0
+                        || y == 0
+                        || x + 1 == w
+                        || y + 1 == h
+                        || (-1..=1).any(|dy| (-1..=1).any(|dx| self.occupied[((y + dy) * w + x + dx) as usize]));
+                    let n = (y * w + x) as usize;
+                    self.traversable[n] = !blocked && !self.closed[n];
+                }
             }
         }
     }
@@ -272,34 +364,53 @@ impl Planner {
         unknown >= FRONTIER_MIN_UNKNOWN
     }
 
-    fn passable(&self, cell: usize) -> bool {
-        if self.traversable[cell] {
-            return true;
-        }
-        if self.occupied[cell] || self.closed[cell] {
-            return false;
-        }
-        let (x, y) = ((cell % self.width) as i64, (cell / self.width) as i64);
-        let (sx, sy) = ((self.start % self.width) as i64, (self.start / self.width) as i64);
-        (x - sx).abs() <= ESCAPE_RADIUS && (y - sy).abs() <= ESCAPE_RADIUS
-    }
-
     /// Geodesic search from `from` over passable cells. With `nearest_frontier`, stops at the
     /// first frontier reached and returns it; otherwise searches everything and returns `None`.
     /// Afterwards [`Planner::distance`] and [`Planner::path_to`] describe the searched region.
     pub fn search(&mut self, from: &Point2<f64>, nearest_frontier: bool) -> Option<usize> {
+        self.dial(from, if nearest_frontier { Until::FirstFrontier } else { Until::All })
+    }
+
+    /// The part of a full [`Planner::search`] that [`Planner::nearest_frontier_sticky`]`(keep,
+    /// margin_m)` and `distance_m(keep)` read, so both give what they give after a full search:
+    /// it stops once every cell up to the nearest frontier's distance plus `margin_m` (and
+    /// `keep`, when reachable) has its final distance. Cells beyond have none or one that may
+    /// be too long. Most steps need a small part of the room.
+    pub fn search_near(&mut self, from: &Point2<f64>, keep: Option<usize>, margin_m: f64) {
+        // One chamfer unit more than the margin, so the float comparison's rounding cannot
+        // reach a cell left unfinished.
+        let margin = (margin_m / self.cell_m * ORTHOGONAL as f64).ceil().max(0.0) as u32 + 1;
+        self.dial(from, Until::NearFrontier { keep, margin });
+    }
+
+    /// Dial's algorithm from `from` until `until`.
+    fn dial(&mut self, from: &Point2<f64>, until: Until) -> Option<usize> {
         self.dist.fill(UNREACHED);
+        self.visited.clear();
         for b in &mut self.buckets {
             b.clear();
         }
         let start = self.cell_of(from)?;
         self.start = start;
+        // `passable` once per cell: traversable, or not occupied nor closed near the start.
+        self.passable.copy_from_slice(&self.traversable);
+        let (w, h) = (self.width as i64, self.height as i64);
+        let (sx, sy) = ((start % self.width) as i64, (start / self.width) as i64);
+        for y in (sy - ESCAPE_RADIUS).max(0)..=(sy + ESCAPE_RADIUS).min(h - 1) {
+            for x in (sx - ESCAPE_RADIUS).max(0)..=(sx + ESCAPE_RADIUS).min(w - 1) {
+                let c = (y * w + x) as usize;
+                self.passable[c] = self.traversable[c] || !(self.occupied[c] || self.closed[c]);
+            }
+        }
         self.dist[start] = 0;
         self.parent[start] = start as u32;
         self.buckets[0].push(start as u32);
-        let (w, h) = (self.width as i64, self.height as i64);
+        // The 8 moves as (dx, dy), in the order they are tried.
+        const MOVES: [(i64, i64); 8] = [(1, 0), (-1, 0), (0, 1), (0, -1), (1, 1), (1, -1), (-1, 1), (-1, -1)];
         let mut pending = 1usize;
         let mut d = 0u32;
+        // The distance of the first frontier reached (Until::NearFrontier).
+        let mut frontier_d: Option<u32> = None;
         // Every cell enters a bucket at most 8 times (once per neighbour): bounded.
         while pending > 0 {
             let slot = d as usize % BUCKETS;
@@ -309,19 +420,23 @@ impl Planner {
                 if self.dist[c] != d {
                     continue;
                 }
-                if nearest_frontier && self.is_frontier(c) {
-                    return Some(c);
+                self.visited.push(c as u32);
+                match until {
+                    Until::FirstFrontier if self.is_frontier(c) => return Some(c),
+                    Until::NearFrontier { .. } if frontier_d.is_none() && self.is_frontier(c) => frontier_d = Some(d),
+                    _ => {}
                 }
                 let (x, y) = ((c % self.width) as i64, (c / self.width) as i64);
-                for (dx, dy) in [(1, 0), (-1, 0), (0, 1), (0, -1), (1, 1), (1, -1), (-1, 1), (-1, -1)] {
+                let interior = x > 0 && y > 0 && x + 1 < w && y + 1 < h;
+                for (dx, dy) in MOVES {
                     let (nx, ny) = (x + dx, y + dy);
-                    if nx < 0 || ny < 0 || nx >= w || ny >= h {
+                    if !interior && (nx < 0 || ny < 0 || nx >= w || ny >= h) {
                         continue;
                     }
                     let n = (ny * w + nx) as usize;
                     let diagonal = dx != 0 && dy != 0;
-                    if !self.passable(n)
-                        || (diagonal && !(self.passable((y * w + nx) as usize) && self.passable((ny * w + x) as usize)))
+                    if !self.passable[n]
+                        || (diagonal && !(self.passable[(y * w + nx) as usize] && self.passable[(ny * w + x) as usize]))
                     {
                         continue;
                     }
@@ -334,22 +449,37 @@ impl Planner {
                     }
                 }
             }
+            // Every cell at distance d or less now has its final distance (pushes during level
+            // d are at d + 5 or more), and no other cell has one that low.
+            if let (Until::NearFrontier { keep, margin }, Some(frontier_d)) = (until, frontier_d) {
+                if d >= frontier_d + margin && keep.is_none_or(|k| self.dist[k] <= d) {
+                    break;
+                }
+            }
             d += 1;
         }
         None
     }
 
-    /// After a full [`Planner::search`]: the nearest frontier, except that `current` is kept while
+    /// After a full [`Planner::search`] (or [`Planner::search_near`]): the nearest frontier, except that `current` is kept while
     /// it is still a reachable frontier less than `margin_m` farther than the nearest (so two
     /// frontiers at similar distances do not make the robot turn back and forth).
     pub fn nearest_frontier_sticky(&self, current: Option<usize>, margin_m: f64) -> Option<usize> {
+        // The frontier with the least distance, the lowest index among equals; only finished
+        // cells can be it (a cell a search stopped short of is farther than the margin).
         let mut nearest: Option<usize> = None;
-        for c in 0..self.len() {
-            if self.dist[c] != UNREACHED && nearest.is_none_or(|n| self.dist[c] < self.dist[n]) && self.is_frontier(c) {
+        for &c in &self.visited {
+            let c = c as usize;
+            if nearest.is_none_or(|n| (self.dist[c], c) < (self.dist[n], n)) && self.is_frontier(c) {
                 nearest = Some(c);
             }
         }
-        let nearest = nearest?;
+        self.keep_or_nearest(current, nearest?, margin_m)
+    }
+
+    /// `current` while it is a reachable frontier at most `margin_m` farther than `nearest`,
+    /// else `nearest`.
+    fn keep_or_nearest(&self, current: Option<usize>, nearest: usize, margin_m: f64) -> Option<usize> {
         match current {
             Some(c) if self.dist[c] != UNREACHED && self.is_frontier(c) => {
                 let (dc, dn) = (self.distance_m(c)?, self.distance_m(nearest)?);
@@ -512,4 +642,228 @@ pub enum CellClass {
     Free,
     /// Observed, p > 0.5.
     Occupied,
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::config::SimConfig;
+    use crate::env::{Env, MapSource, Start};
+
+    /// The planner's update and search as first written (a bounds check and a `passable` test
+    /// per neighbour, a 3 x 3 scan per cell): the optimised ones must give the same grid,
+    /// distances, parents and frontier, so the features (and trained policies) do not change.
+    impl Planner {
+        fn update_reference(&mut self, map: &OccupancyMap) {
+            self.occupied.fill(false);
+            self.unknown.fill(0);
+            let f = self.factor;
+            for fy in 0..self.fine_height {
+                for fx in 0..self.fine_width {
+                    let c = (fy / f) * self.width + fx / f;
+                    match map.class(fy * self.fine_width + fx) {
+                        CellClass::Unknown => self.unknown[c] += 1,
+                        CellClass::Occupied => self.occupied[c] = true,
+                        CellClass::Free => {}
+                    }
+                }
+            }
+            let (w, h) = (self.width as i64, self.height as i64);
+            for y in 0..h {
+                for x in 0..w {
+                    let mut blocked = false;
+                    for dy in -1..=1 {
+                        for dx in -1..=1 {
+                            let (nx, ny) = (x + dx, y + dy);
+                            blocked |= nx < 0 || ny < 0 || nx >= w || ny >= h || self.occupied[(ny * w + nx) as usize];
+                        }
+                    }
+                    let c = (y * w + x) as usize;
+                    self.traversable[c] = !blocked && !self.closed[c];
+                }
+            }
+        }
+
+        fn nearest_frontier_sticky_reference(&self, current: Option<usize>, margin_m: f64) -> Option<usize> {
+            let mut nearest: Option<usize> = None;
+            for c in 0..self.len() {
+                if self.dist[c] != UNREACHED
+                    && nearest.is_none_or(|n| self.dist[c] < self.dist[n])
+                    && self.is_frontier(c)
+                {
+                    nearest = Some(c);
+                }
+            }
+            self.keep_or_nearest(current, nearest?, margin_m)
+        }
+
+        fn passable_reference(&self, cell: usize) -> bool {
+            if self.traversable[cell] {
+                return true;
+            }
+            if self.occupied[cell] || self.closed[cell] {
+                return false;
+            }
+            let (x, y) = ((cell % self.width) as i64, (cell / self.width) as i64);
+            let (sx, sy) = ((self.start % self.width) as i64, (self.start / self.width) as i64);
+            (x - sx).abs() <= ESCAPE_RADIUS && (y - sy).abs() <= ESCAPE_RADIUS
+        }
+
+        fn search_reference(&mut self, from: &Point2<f64>, nearest_frontier: bool) -> Option<usize> {
+            self.dist.fill(UNREACHED);
+            for b in &mut self.buckets {
+                b.clear();
+            }
+            let start = self.cell_of(from)?;
+            self.start = start;
+            self.dist[start] = 0;
+            self.parent[start] = start as u32;
+            self.buckets[0].push(start as u32);
+            let (w, h) = (self.width as i64, self.height as i64);
+            let mut pending = 1usize;
+            let mut d = 0u32;
+            while pending > 0 {
+                let slot = d as usize % BUCKETS;
+                while let Some(c) = self.buckets[slot].pop() {
+                    pending -= 1;
+                    let c = c as usize;
+                    if self.dist[c] != d {
+                        continue;
+                    }
+                    if nearest_frontier && self.is_frontier(c) {
+                        return Some(c);
+                    }
+                    let (x, y) = ((c % self.width) as i64, (c / self.width) as i64);
+                    for (dx, dy) in [(1, 0), (-1, 0), (0, 1), (0, -1), (1, 1), (1, -1), (-1, 1), (-1, -1)] {
+                        let (nx, ny) = (x + dx, y + dy);
+                        if nx < 0 || ny < 0 || nx >= w || ny >= h {
+                            continue;
+                        }
+                        let n = (ny * w + nx) as usize;
+                        let diagonal = dx != 0 && dy != 0;
+                        if !self.passable_reference(n)
+                            || (diagonal
+                                && !(self.passable_reference((y * w + nx) as usize)
+                                    && self.passable_reference((ny * w + x) as usize)))
+                        {
+                            continue;
+                        }
+                        let nd = d + if diagonal { DIAGONAL } else { ORTHOGONAL };
+                        if nd < self.dist[n] {
+                            self.dist[n] = nd;
+                            self.parent[n] = c as u32;
+                            self.buckets[nd as usize % BUCKETS].push(n as u32);
+                            pending += 1;
+                        }
+                    }
+                }
+                d += 1;
+            }
+            None
+        }
+    }
+
+    #[test]
+    fn update_and_search_equal_the_reference_on_partly_seen_rooms() {
+        let config = SimConfig::default();
+        let source =
+            MapSource::Procedural { config: config.world.procedural.clone(), resolution_m: config.world.resolution_m };
+        let (mut compared, mut sticky_checked) = (0, 0);
+        for seed in 1..=6u64 {
+            let mut env = Env::new(&config, source.clone()).unwrap();
+            env.reset(seed, &Start::Random).unwrap();
+            let truth = env.world().truth.clone();
+            let (mut fast, mut reference) = (Planner::new(&truth, 0.2), Planner::new(&truth, 0.2));
+            // Updated from each scan's cells only, from the first scan's full update on.
+            let mut incremental = Planner::new(&truth, 0.2);
+            incremental.update(env.occupancy());
+            for step in 0..120u64 {
+                // A wandering robot: the map fills in from one side.
+                let w = if (step / 15) % 2 == 0 { 0.3 } else { -0.2 };
+                env.step([0.3, w]).unwrap();
+                if env.episode().end.is_some() {
+                    break;
+                }
+                incremental.update_cells(env.occupancy(), env.occupancy().last_scan_cells());
+                if step % 10 != 0 {
+                    continue;
+                }
+                if step == 60 {
+                    // Closed cells and a blacklist count in both.
+                    let at = Point2::from(env.pose().translation.vector);
+                    fast.search(&at, false);
+                    let mut path = Vec::new();
+                    if let Some(goal) = fast.nearest_frontier_sticky_reference(None, 0.0) {
+                        fast.path_to(goal, &mut path);
+                        fast.close_path_ahead(&path, 0.6);
+                        reference.closed.copy_from_slice(&fast.closed);
+                        // As close_path_ahead does: closed, and not traversable from now on.
+                        for c in (0..fast.len()).filter(|&c| fast.closed[c]) {
+                            incremental.closed[c] = true;
+                            incremental.traversable[c] = false;
+                        }
+                        fast.blacklist(goal, 1);
+                        reference.blacklist(goal, 1);
+                    }
+                }
+                fast.update(env.occupancy());
+                reference.update_reference(env.occupancy());
+                assert_eq!(fast.occupied, reference.occupied, "seed {seed} step {step}");
+                assert_eq!(fast.unknown, reference.unknown, "seed {seed} step {step}");
+                assert_eq!(fast.traversable, reference.traversable, "seed {seed} step {step}");
+                assert_eq!(incremental.occupied, reference.occupied, "seed {seed} step {step}");
+                assert_eq!(incremental.unknown, reference.unknown, "seed {seed} step {step}");
+                assert_eq!(incremental.traversable, reference.traversable, "seed {seed} step {step}");
+                // From the robot, from a cell beside a wall (the escape area), from the corner.
+                let at = Point2::from(env.pose().translation.vector);
+                for from in [at, at + Vector2::new(0.45, -0.3), Point2::new(0.05, 0.05)] {
+                    for nearest in [false, true] {
+                        let a = fast.search(&from, nearest);
+                        let b = reference.search_reference(&from, nearest);
+                        assert_eq!(a, b, "seed {seed} step {step} from {from}");
+                        assert_eq!(fast.dist, reference.dist, "seed {seed} step {step} from {from}");
+                        let reached: Vec<usize> = (0..fast.len()).filter(|&c| fast.dist[c] != UNREACHED).collect();
+                        for &c in &reached {
+                            assert_eq!(fast.parent[c], reference.parent[c], "seed {seed} step {step} cell {c}");
+                        }
+                        compared += reached.len();
+                        if !nearest {
+                            let (a, b) = (
+                                fast.nearest_frontier_sticky(None, 1.0),
+                                reference.nearest_frontier_sticky_reference(None, 1.0),
+                            );
+                            assert_eq!(a, b, "seed {seed} step {step} from {from}");
+                        }
+                    }
+                    // The features' search stops early: the same sticky choice, the same
+                    // distance to the kept goal and the same path, whichever goal is kept.
+                    reference.search_reference(&from, false);
+                    let frontiers = reference.frontiers();
+                    let mut keeps = vec![None, Some(reference.start)];
+                    keeps.extend(frontiers.iter().map(|f| Some(f.goal)));
+                    for keep in keeps {
+                        for margin_m in [0.0, 1.0] {
+                            fast.search_near(&from, keep, margin_m);
+                            let a = fast.nearest_frontier_sticky(keep, margin_m);
+                            let b = reference.nearest_frontier_sticky_reference(keep, margin_m);
+                            assert_eq!(a, b, "seed {seed} step {step} keep {keep:?}");
+                            if let Some(k) = keep {
+                                assert_eq!(fast.distance_m(k), reference.distance_m(k), "seed {seed} step {step}");
+                            }
+                            if let Some(goal) = a {
+                                let (mut pa, mut pb) = (Vec::new(), Vec::new());
+                                fast.path_to(goal, &mut pa);
+                                reference.path_to(goal, &mut pb);
+                                assert_eq!(pa, pb, "seed {seed} step {step} goal {goal}");
+                                assert_eq!(fast.distance_m(goal), reference.distance_m(goal));
+                                sticky_checked += 1;
+                            }
+                        }
+                    }
+                }
+            }
+        }
+        assert!(compared > 100_000, "too few reached cells compared: {compared}");
+        assert!(sticky_checked > 200, "too few sticky choices compared: {sticky_checked}");
+    }
 }
