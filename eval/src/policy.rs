@@ -23,7 +23,8 @@ pub struct LoadedRun {
 }
 
 /// Loads a learner checkpoint (the first of `checkpoints`, else the run's end-of-training mean
-/// policy under `<run_dir>/average` (`learner.final_average_rounds`), else the best validated one
+/// policy under `<run_dir>/average` (`learner.final_average_rounds`; absent when it validated
+/// worse than the best round by `learner.final_average_margin`), else the best validated one
 /// under `<run_dir>/best`, else the newest under `<run_dir>/checkpoints`) with the configuration of its
 /// run: `config` if given, else `<run_dir>/learner-config.toml` (the resolved file the learner
 /// wrote), else the folder above the checkpoint's. With several `checkpoints` (of one run), the

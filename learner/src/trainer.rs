@@ -80,6 +80,12 @@ pub struct AverageSummary {
     /// Updates at the newest round averaged (the checkpoint is tagged with the learner's final
     /// update count, that of its critic).
     pub last_round_updates: u64,
+    /// Whether the mean is the run's policy: its score at least the best round's
+    /// (`best_round_score`) minus `learner.final_average_margin`. Kept, it is in `average/`;
+    /// rejected, in `average-rejected/`, and the run's policy is `best/`.
+    pub kept: bool,
+    /// The best validation round's score it was compared with (`null` without one).
+    pub best_round_score: Option<f64>,
     /// Its validation round.
     #[serde(flatten)]
     pub validation: crate::validate::Validation,
@@ -239,7 +245,10 @@ impl Trainer {
     }
 
     /// With `learner.final_average_rounds` > 1 and validation rounds done: scores the mean actor
-    /// over the newest rounds and writes it to `<run-dir>/average/` (only that one).
+    /// over the newest rounds and writes it (only that one) to `<run-dir>/average/` when it
+    /// validates within `learner.final_average_margin` of the best round, else to
+    /// `<run-dir>/average-rejected/`; the other folder, left by an earlier end of a resumed run,
+    /// is removed so `average/` never holds a stale policy.
     fn write_average(&mut self) -> anyhow::Result<Option<AverageSummary>> {
         let Some((mean, rounds, [first, last])) = self.mean_of_newest(self.config.learner.final_average_rounds) else {
             return Ok(None);
@@ -247,7 +256,19 @@ impl Trainer {
         let Some(validator) = self.validator.as_ref() else { return Ok(None) };
         let policy = Policy::from_actor(&self.config.agent, &mean, self.agent.update_count());
         let v = validator.evaluate(&policy).context("validating the average policy")?;
-        write_checkpoint(&self.run_dir.join("average"), &self.checkpoint_state(Some(&mean))?, 1)?;
+        let best_round_score = validator.best_score();
+        let kept = best_round_score.is_none_or(|best| v.score >= best - self.config.learner.final_average_margin);
+        let [to, other] = if kept { ["average", "average-rejected"] } else { ["average-rejected", "average"] };
+        write_checkpoint(&self.run_dir.join(to), &self.checkpoint_state(Some(&mean))?, 1)?;
+        let other = self.run_dir.join(other);
+        if other.exists() {
+            std::fs::remove_dir_all(&other).with_context(|| format!("removing {}", other.display()))?;
+        }
+        let what = if kept {
+            "average policy written"
+        } else {
+            "average policy validated worse than the best round: in average-rejected/, best/ is the run's policy"
+        };
         tracing::info!(
             rounds,
             first_round_updates = first,
@@ -256,12 +277,16 @@ impl Trainer {
             worst = format!("{:.1} %", 100.0 * v.coverage_worst),
             collisions = format!("{:.0} %", 100.0 * v.collision_rate),
             metres = format!("{:.0}", v.metres_mean),
-            "average policy written"
+            score = format!("{:.4}", v.score),
+            best_round_score = ?best_round_score,
+            "{what}"
         );
         Ok(Some(AverageSummary {
             rounds: rounds as u32,
             first_round_updates: first,
             last_round_updates: last,
+            kept,
+            best_round_score,
             validation: v,
         }))
     }

@@ -152,6 +152,11 @@ impl Validator {
         }))
     }
 
+    /// The best round's score so far (this run's and, resumed, the earlier ones' in the log).
+    pub fn best_score(&self) -> Option<f64> {
+        self.best
+    }
+
     /// Whether a round is due.
     pub fn due(&self) -> bool {
         self.last.elapsed() >= self.every

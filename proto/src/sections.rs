@@ -351,6 +351,11 @@ pub struct LearnerSection {
     /// `<run-dir>/average/`, the policy `eval run --run` then evaluates. 1 = off (eval takes
     /// `best/`), count.
     pub final_average_rounds: u32,
+    /// The end-of-run mean is the run's policy (in `average/`) only when its validation score is
+    /// at least the best round's minus this; otherwise it goes to `average-rejected/` and
+    /// `eval run --run` takes `best/`. Negative values ask the mean to beat the best round by
+    /// that much, score units (coverage 0..1).
+    pub final_average_margin: f64,
     /// Period of the one-line progress log, seconds.
     pub progress_period_s: f64,
     /// Longest wait for replay (connect or a batch) before the learner gives up, seconds.
@@ -378,6 +383,7 @@ impl Default for LearnerSection {
             validate_rounds_kept: 0,
             validate_average_rounds: 1,
             final_average_rounds: 1,
+            final_average_margin: 0.05,
             progress_period_s: 5.0,
             replay_timeout_s: 120.0,
             metrics_address: String::new(),
@@ -416,6 +422,7 @@ impl LearnerSection {
         range_u64("learner.validate_rounds_kept", self.validate_rounds_kept as u64, 0, 10_000)?;
         range_u64("learner.validate_average_rounds", self.validate_average_rounds as u64, 1, 100)?;
         range_u64("learner.final_average_rounds", self.final_average_rounds as u64, 1, 100)?;
+        range_f64("learner.final_average_margin", self.final_average_margin, -10.0, 10.0)?;
         if !(self.wall_time_max_s.is_finite() && (0.0..=1.0e7).contains(&self.wall_time_max_s)) {
             return Err(SectionError {
                 field: "learner.wall_time_max_s".into(),

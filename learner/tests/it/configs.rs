@@ -102,6 +102,8 @@ fn bounds_are_checked_with_the_field_and_range() {
     check("", &schedule, &["learner.learning_rate_final_scale", "needs learner.wall_time_max_s"]);
     check("", &["learner.learning_rate_final_scale=0.1", "learner.wall_time_max_s=60"], &[]);
     check("", &["learner.final_average_rounds=101"], &["learner.final_average_rounds", "[1, 100]"]);
+    check("", &["learner.final_average_margin=11"], &["learner.final_average_margin", "[-10, 10]", "got 11"]);
+    check("", &["learner.final_average_margin=nan"], &["learner.final_average_margin"]);
     let average = ["learner.final_average_rounds=2", "learner.validate_episodes=0"];
     check("", &average, &["learner.final_average_rounds", "needs learner.validate_episodes"]);
     check("", &["learner.final_average_rounds=2", "learner.validate_episodes=4"], &[]);

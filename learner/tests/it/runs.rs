@@ -37,7 +37,14 @@ fn episode_rows(run_dir: &Path) -> Vec<String> {
 /// A 3.5 s run against the fake replay with validation every second on 2 small rooms (the tiny
 /// config's 4-beam robot, 20 steps), 2 rounds kept in rounds/, and `overrides` on top.
 async fn validated_run(overrides: &[&str]) -> (tempfile::TempDir, LearnerConfig, learner::LearnerSummary) {
-    let run_dir = tempfile::tempdir().unwrap();
+    validated_run_in(tempfile::tempdir().unwrap(), overrides).await
+}
+
+/// [`validated_run`] in a given (perhaps not empty) run directory.
+async fn validated_run_in(
+    run_dir: tempfile::TempDir,
+    overrides: &[&str],
+) -> (tempfile::TempDir, LearnerConfig, learner::LearnerSummary) {
     let (replay, controls) = fake_replay::start(4).await;
     controls.gate.send_replace(true);
     let mut all = vec![
@@ -225,9 +232,13 @@ async fn the_wall_time_stops_a_run_and_validation_keeps_the_best_policy() {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn the_average_policy_is_the_mean_of_the_newest_rounds() {
     use ddpg::burn::module::Module;
-    let (run_dir, config, summary) = validated_run(&["learner.final_average_rounds=2"]).await;
+    // A margin of 10 keeps the mean whatever it scores.
+    let overrides = ["learner.final_average_rounds=2", "learner.final_average_margin=10"];
+    let (run_dir, config, summary) = validated_run(&overrides).await;
     let average = summary.average.clone().expect("validation rounds were done");
     assert_eq!(average.rounds, 2);
+    assert!(average.kept && average.best_round_score.is_some(), "{average:?}");
+    assert!(!run_dir.path().join("average-rejected").exists());
     let v = average.validation;
     assert!((0.0..=1.0).contains(&v.coverage_mean) && v.metres_mean > 0.0, "{average:?}");
     let json = read_summary(run_dir.path());
@@ -257,4 +268,29 @@ async fn the_average_policy_is_the_mean_of_the_newest_rounds() {
     let got = act(load(&kept[0].1).policy());
     assert_eq!(got, act(expected), "average/ holds the mean of the two round actors");
     assert_ne!(got, act(load(&rounds[1].1).policy()), "and not the newest round's own");
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn an_average_that_validates_worse_than_the_best_round_is_set_aside() {
+    // A margin of -10 asks the mean to beat the best round by 10, more than a score can: it is
+    // rejected. An average/ left by an earlier end of the run must not stay the run's policy.
+    let run_dir = tempfile::tempdir().unwrap();
+    std::fs::create_dir_all(run_dir.path().join("average")).unwrap();
+    std::fs::write(run_dir.path().join("average").join("ckpt-000000000001.bin"), b"stale").unwrap();
+    let overrides = ["learner.final_average_rounds=2", "learner.final_average_margin=-10"];
+    let (run_dir, _, summary) = validated_run_in(run_dir, &overrides).await;
+    let average = summary.average.clone().expect("validation rounds were done");
+    assert!(!average.kept, "{average:?}");
+    // The score compared with is the best of validation.csv's rounds.
+    let log = std::fs::read_to_string(run_dir.path().join("validation.csv")).unwrap();
+    let best =
+        log.lines().skip(1).map(|row| row.split(',').nth(6).unwrap().parse::<f64>().unwrap()).fold(f64::MIN, f64::max);
+    assert!((average.best_round_score.expect("rounds were scored") - best).abs() < 1e-4, "{average:?} vs {best}");
+    let json = read_summary(run_dir.path());
+    assert_eq!(json["average"]["kept"], false);
+    assert!(!run_dir.path().join("average").exists(), "the stale average/ is gone");
+    let rejected = list_checkpoints(&run_dir.path().join("average-rejected")).unwrap();
+    assert_eq!(rejected.len(), 1);
+    assert_eq!(rejected[0].0, summary.updates);
+    assert_eq!(list_checkpoints(&run_dir.path().join("best")).unwrap().len(), 1, "best/ is the run's policy");
 }

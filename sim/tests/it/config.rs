@@ -31,11 +31,11 @@ fn the_shipped_configs_parse() {
     expected.world.map = "procedural".into();
     expected.robot.safety_margin_m = 0.04;
     expected.reward = sim::config::RewardConfig {
-        k_linear: -0.6,
+        k_linear: -0.8,
         q_angular: -0.2,
         d_range: 0.0,
         f_explored: 0.005,
-        step_cost: 0.15,
+        step_cost: 0.08,
         explored_bonus: 20.0,
         clearance_m: 0.35,
         clearance_penalty: 0.3,
