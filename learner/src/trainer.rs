@@ -259,11 +259,13 @@ impl Trainer {
         let best_round_score = validator.best_score();
         let kept = best_round_score.is_none_or(|best| v.score >= best - self.config.learner.final_average_margin);
         let [to, other] = if kept { ["average", "average-rejected"] } else { ["average-rejected", "average"] };
-        write_checkpoint(&self.run_dir.join(to), &self.checkpoint_state(Some(&mean))?, 1)?;
+        // The other folder goes first: a crash in between leaves no average/ (eval takes best/),
+        // never a stale one beside the new verdict.
         let other = self.run_dir.join(other);
         if other.exists() {
             std::fs::remove_dir_all(&other).with_context(|| format!("removing {}", other.display()))?;
         }
+        write_checkpoint(&self.run_dir.join(to), &self.checkpoint_state(Some(&mean))?, 1)?;
         let what = if kept {
             "average policy written"
         } else {

@@ -283,8 +283,9 @@ async fn an_average_that_validates_worse_than_the_best_round_is_set_aside() {
     assert!(!average.kept, "{average:?}");
     // The score compared with is the best of validation.csv's rounds.
     let log = std::fs::read_to_string(run_dir.path().join("validation.csv")).unwrap();
-    let best =
-        log.lines().skip(1).map(|row| row.split(',').nth(6).unwrap().parse::<f64>().unwrap()).fold(f64::MIN, f64::max);
+    let column = learner::validate::HEADER.split(',').position(|c| c == "score").unwrap();
+    let score = |row: &str| row.split(',').nth(column).unwrap().parse::<f64>().unwrap();
+    let best = log.lines().skip(1).map(score).fold(f64::MIN, f64::max);
     assert!((average.best_round_score.expect("rounds were scored") - best).abs() < 1e-4, "{average:?} vs {best}");
     let json = read_summary(run_dir.path());
     assert_eq!(json["average"]["kept"], false);
