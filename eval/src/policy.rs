@@ -22,9 +22,10 @@ pub struct LoadedRun {
     pub policy: LearnedPolicy,
 }
 
-/// Loads a learner checkpoint (the first of `checkpoints`, else the run's end-of-training mean
-/// policy under `<run_dir>/average` (`learner.final_average_rounds`; absent when it validated
-/// worse than the best round by `learner.final_average_margin`), else the best validated one
+/// Loads a learner checkpoint (the first of `checkpoints`, else the run's policy picked by the
+/// final selection under `<run_dir>/final` (`learner.final_select_episodes`), else its
+/// end-of-training mean policy under `<run_dir>/average` (`learner.final_average_rounds`; absent
+/// when it validated worse than the best round by `learner.final_average_margin`), else the best validated one
 /// under `<run_dir>/best`, else the newest under `<run_dir>/checkpoints`) with the configuration of its
 /// run: `config` if given, else `<run_dir>/learner-config.toml` (the resolved file the learner
 /// wrote), else the folder above the checkpoint's. With several `checkpoints` (of one run), the
@@ -37,6 +38,9 @@ pub fn load(
 ) -> Result<LoadedRun> {
     let (checkpoint_path, checkpoint) = match (checkpoints.first(), run_dir) {
         (Some(path), _) => (path.clone(), learner::checkpoint::read_checkpoint(path)?),
+        (None, Some(dir)) if dir.join("final").is_dir() => {
+            learner::checkpoint::read_newest_checkpoint(&dir.join("final"))?
+        }
         (None, Some(dir)) if dir.join("average").is_dir() => {
             learner::checkpoint::read_newest_checkpoint(&dir.join("average"))?
         }

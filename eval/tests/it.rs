@@ -362,13 +362,17 @@ fn several_checkpoints_are_evaluated_as_the_mean_of_their_actors() {
     let rows = |o: &std::process::Output| String::from_utf8_lossy(&o.stdout).lines().nth(1).unwrap().to_string();
     assert_ne!(rows(&mean), rows(&one), "the mean is not the first checkpoint");
     assert_ne!(rows(&mean), rows(&other), "the mean is not the second checkpoint");
-    // Without --checkpoint, --run takes the run's average/ policy, else its best/ one.
-    for (sub, path) in [("best", &paths[0]), ("average", &paths[1])] {
+    // Without --checkpoint, --run takes the run's final/ policy, else its average/ one, else its
+    // best/ one.
+    for (sub, path) in [("best", &paths[0]), ("average", &paths[1]), ("final", &paths[0])] {
         std::fs::create_dir_all(dir.path().join(sub)).unwrap();
         std::fs::copy(path, dir.path().join(sub).join(path.file_name().unwrap())).unwrap();
     }
     let default = run(&[]);
-    assert!(String::from_utf8_lossy(&default.stderr).contains("policy version 3"), "average/ first");
+    assert!(String::from_utf8_lossy(&default.stderr).contains("policy version 1"), "final/ first");
+    std::fs::remove_dir_all(dir.path().join("final")).unwrap();
+    let default = run(&[]);
+    assert!(String::from_utf8_lossy(&default.stderr).contains("policy version 3"), "then average/");
     std::fs::remove_dir_all(dir.path().join("average")).unwrap();
     let default = run(&[]);
     assert!(String::from_utf8_lossy(&default.stderr).contains("policy version 1"), "then best/");

@@ -38,7 +38,7 @@ use tokio::sync::{mpsc, oneshot, watch};
 use tokio::task::JoinHandle;
 
 pub use config::{ConfigError, LearnerConfig};
-pub use trainer::{LearnerSummary, StopReason};
+pub use trainer::{FinalSummary, LearnerSummary, StopReason, FINAL_SELECTION_HEADER};
 
 use crate::checkpoint::read_newest_checkpoint;
 use crate::episodes::{EpisodeLog, StopWindow};

@@ -67,7 +67,37 @@ pub struct LearnerSummary {
     pub mean_return_last_window: Option<f64>,
     /// The policy in `<run-dir>/average/` (`learner.final_average_rounds` > 1), `null` without.
     pub average: Option<AverageSummary>,
+    /// The run's policy picked by the final selection, in `<run-dir>/final/`
+    /// (`learner.final_select_episodes` > 0), `null` without.
+    #[serde(rename = "final")]
+    pub final_policy: Option<FinalSummary>,
 }
+
+/// The final selection of `learner-summary.json` (every candidate's numbers are in
+/// `<run-dir>/final-selection.csv`).
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct FinalSummary {
+    /// Which candidate was picked: `mean` (of the newest rounds' actors, as in `average/`),
+    /// `best` (the best validated round, as in `best/`) or `round`.
+    pub candidate: String,
+    /// The update count of the candidate's round (for `mean`, its newest round).
+    pub round_updates: u64,
+    /// Candidates scored.
+    pub candidates: u32,
+    /// Episodes per candidate (`learner.final_select_episodes`).
+    pub episodes: u32,
+    /// Wall time of the selection, seconds.
+    pub seconds: f64,
+    /// The pick's coverage per metre, % of the room per metre.
+    pub per_metre: f64,
+    /// The pick's numbers on the selection's rooms (its `score` as a round's would be).
+    #[serde(flatten)]
+    pub validation: crate::validate::Validation,
+}
+
+/// The columns of `<run-dir>/final-selection.csv`.
+pub const FINAL_SELECTION_HEADER: &str =
+    "candidate,round_updates,coverage_mean,coverage_worst,collision_rate,metres_mean,per_metre,eligible,chosen";
 
 /// The end-of-run mean policy of `learner-summary.json`: how many rounds' actors it averages and
 /// its validation numbers (the columns of `validation.csv`, flattened into this object).
@@ -293,6 +323,101 @@ impl Trainer {
         }))
     }
 
+    /// With `learner.final_select_episodes` > 0 and validation rounds done: scores the
+    /// candidates (the end-of-run mean, the best round in `best/`, the newest
+    /// `learner.final_average_rounds` round actors) on the selection's own rooms, logs them to
+    /// `<run-dir>/final-selection.csv` and writes the pick ([`crate::validate::pick_final`])
+    /// to `<run-dir>/final/`; with `skip`, nothing. A `final/` left by an earlier end of a
+    /// resumed run is removed first, so it never outlives the selection that made it.
+    fn select_final(&self, skip: bool) -> anyhow::Result<Option<FinalSummary>> {
+        let final_dir = self.run_dir.join("final");
+        if final_dir.exists() {
+            std::fs::remove_dir_all(&final_dir).with_context(|| format!("removing {}", final_dir.display()))?;
+        }
+        let learner = &self.config.learner;
+        let Some(validator) = self.validator.as_ref().filter(|_| learner.final_select_episodes > 0) else {
+            return Ok(None);
+        };
+        if skip {
+            tracing::info!("stopped on request: no final selection (eval takes average/, else best/)");
+            return Ok(None);
+        }
+        let mut candidates: Vec<(&str, u64, Actor)> = Vec::new();
+        if let Some((mean, _, [_, last])) = self.mean_of_newest(learner.final_average_rounds) {
+            candidates.push(("mean", last, mean));
+        }
+        let best_dir = self.run_dir.join("best");
+        let mut best_updates = None;
+        if best_dir.is_dir() {
+            let (path, saved) = crate::checkpoint::read_newest_checkpoint(&best_dir)?;
+            let agent = Agent::from_checkpoint_bytes(&self.config.agent, &self.config.noise, &saved.agent)
+                .with_context(|| format!("reading the best round's policy {}", path.display()))?;
+            best_updates = Some(saved.updates);
+            candidates.push(("best", saved.updates, agent.actor().valid()));
+        }
+        let skip = self.round_actors.len().saturating_sub(learner.final_average_rounds as usize);
+        for (updates, actor) in self.round_actors.range(skip..) {
+            // The best round's own actor is already in (as `best`) unless rounds score means.
+            if learner.validate_average_rounds > 1 || best_updates != Some(*updates) {
+                candidates.push(("round", *updates, actor.clone()));
+            }
+        }
+        if candidates.is_empty() {
+            return Ok(None);
+        }
+        let started = Instant::now();
+        let scores = candidates
+            .iter()
+            .map(|(_, updates, actor)| {
+                validator.evaluate_final(&Policy::from_actor(&self.config.agent, actor, *updates))
+            })
+            .collect::<anyhow::Result<Vec<_>>>()
+            .context("scoring the final selection's candidates")?;
+        let seconds = started.elapsed().as_secs_f64();
+        let (eligible, chosen) =
+            crate::validate::pick_final(&scores, learner.final_select_coverage_slack).expect("candidates");
+        let mut csv = format!("{FINAL_SELECTION_HEADER}\n");
+        for (i, ((name, updates, _), v)) in candidates.iter().zip(&scores).enumerate() {
+            csv.push_str(&format!(
+                "{name},{updates},{:.5},{:.5},{:.4},{:.2},{:.4},{},{}\n", // the header's columns
+                v.coverage_mean,
+                v.coverage_worst,
+                v.collision_rate,
+                v.metres_mean,
+                v.per_metre(),
+                eligible[i] as u8,
+                (i == chosen) as u8
+            ));
+        }
+        let csv_path = self.run_dir.join("final-selection.csv");
+        let tmp = self.run_dir.join("final-selection.csv.tmp");
+        std::fs::write(&tmp, csv).with_context(|| format!("writing {}", tmp.display()))?;
+        std::fs::rename(&tmp, &csv_path).with_context(|| format!("writing {}", csv_path.display()))?;
+        let (name, round_updates, actor) = &candidates[chosen];
+        write_checkpoint(&final_dir, &self.checkpoint_state(Some(actor))?, 1)?;
+        let v = scores[chosen];
+        tracing::info!(
+            candidate = name,
+            round_updates,
+            candidates = candidates.len(),
+            episodes = learner.final_select_episodes,
+            seconds = format!("{seconds:.1}"),
+            coverage = format!("{:.1} %", 100.0 * v.coverage_mean),
+            metres = format!("{:.1}", v.metres_mean),
+            per_metre = format!("{:.3}", v.per_metre()),
+            "final policy picked: in final/"
+        );
+        Ok(Some(FinalSummary {
+            candidate: name.to_string(),
+            round_updates: *round_updates,
+            candidates: candidates.len() as u32,
+            episodes: learner.final_select_episodes,
+            seconds,
+            per_metre: v.per_metre(),
+            validation: v,
+        }))
+    }
+
     /// The learner's state; with `actor`, that actor's weights in place of the agent's.
     fn checkpoint_state(&self, actor: Option<&Actor>) -> anyhow::Result<LearnerCheckpoint> {
         let agent = match actor {
@@ -353,6 +478,7 @@ impl Trainer {
             stop_reason,
             mean_return_last_window: self.window.mean_return(),
             average: None,
+            final_policy: None,
         }
     }
 
@@ -488,10 +614,21 @@ impl Trainer {
                 // A failed average still leaves the summary (with `average` null) and the final
                 // checkpoint; the run then ends with the error.
                 let average = self.write_average();
-                let summary =
-                    LearnerSummary { average: average.as_ref().ok().cloned().flatten(), ..self.summary(reason) };
+                // The selection runs only after a good average (a failed one ends the run), and
+                // not on a stop request: deploy/local.sh gives a stopping learner 30 s, about
+                // what the default's selection takes, and eval then takes average/ or best/.
+                let final_policy = match &average {
+                    Ok(_) => self.select_final(reason == StopReason::Signal),
+                    Err(_) => Ok(None),
+                };
+                let summary = LearnerSummary {
+                    average: average.as_ref().ok().cloned().flatten(),
+                    final_policy: final_policy.as_ref().ok().cloned().flatten(),
+                    ..self.summary(reason)
+                };
                 write_summary(&self.run_dir, &summary)?;
                 average.context("writing <run-dir>/average/")?;
+                final_policy.context("the final selection (<run-dir>/final/)")?;
                 tracing::info!(
                     stop_reason = reason.as_str(),
                     updates = summary.updates,

@@ -57,6 +57,9 @@ fn resume_log(path: &Path) -> Result<Option<f64>> {
 /// Validation episode seeds have this bit set (and [`sim::HELD_OUT_SEED_BIT`] clear).
 pub const VALIDATION_SEED_BIT: u64 = 1 << 62;
 
+/// The final selection's rooms are validation seeds from this index on (a round's are 0..N).
+const FINAL_SEED_INDEX: u64 = 1 << 32;
+
 /// A deterministic policy as an explorer: mu(observation), no noise.
 #[derive(Debug, Clone)]
 pub struct PolicyController {
@@ -101,11 +104,43 @@ pub struct Validation {
     pub score: f64,
 }
 
+impl Validation {
+    /// Coverage per metre driven as `eval` reports it: 100 x mean coverage / mean metres, % of
+    /// the room per metre (0 when nothing was driven).
+    pub fn per_metre(&self) -> f64 {
+        if self.metres_mean > 0.0 {
+            100.0 * self.coverage_mean / self.metres_mean
+        } else {
+            0.0
+        }
+    }
+}
+
+/// The final selection's rule (`learner.final_select_episodes`): which candidates may be picked
+/// (the fewest collisions among all, and a mean coverage at least the best of those less
+/// `coverage_slack`) and the one picked, the most coverage per metre of them (the first of
+/// equals); `None` for no candidates.
+pub fn pick_final(candidates: &[Validation], coverage_slack: f64) -> Option<(Vec<bool>, usize)> {
+    let fewest = candidates.iter().map(|v| v.collision_rate).reduce(f64::min)?;
+    let safest = |v: &Validation| v.collision_rate <= fewest;
+    let coverage = candidates.iter().filter(|v| safest(v)).map(|v| v.coverage_mean).fold(f64::MIN, f64::max);
+    let eligible: Vec<bool> =
+        candidates.iter().map(|v| safest(v) && v.coverage_mean >= coverage - coverage_slack).collect();
+    let mut chosen = None::<usize>;
+    for (i, v) in candidates.iter().enumerate() {
+        if eligible[i] && chosen.is_none_or(|c| v.per_metre() > candidates[c].per_metre()) {
+            chosen = Some(i);
+        }
+    }
+    Some((eligible, chosen.expect("the safest candidate with the most coverage is eligible")))
+}
+
 /// Runs validation rounds on schedule and keeps the best policy.
 pub struct Validator {
     sim: SimConfig,
     source: MapSource,
     seeds: Vec<u64>,
+    final_seeds: Vec<u64>,
     every: Duration,
     metre_cost: f64,
     rounds_kept: usize,
@@ -124,8 +159,10 @@ impl Validator {
             return Ok(None);
         }
         let source = sim::load_map_source(&sim, &sim.world.map, base_dir).context("validation map")?;
-        let seeds =
-            (0..episodes as u64).map(|i| VALIDATION_SEED_BIT | (i.wrapping_mul(0x9E37_79B9_7F4A_7C15) >> 2)).collect();
+        let seed = |i: u64| VALIDATION_SEED_BIT | (i.wrapping_mul(0x9E37_79B9_7F4A_7C15) >> 2);
+        let seeds = (0..episodes as u64).map(seed).collect();
+        // The final selection's rooms: indices far above any round's (at most 10,000).
+        let final_seeds = (0..learner.final_select_episodes as u64).map(|i| seed(FINAL_SEED_INDEX + i)).collect();
         let path = run_dir.join("validation.csv");
         let best = resume_log(&path)?;
         let new = !path.exists();
@@ -141,6 +178,7 @@ impl Validator {
             sim,
             source,
             seeds,
+            final_seeds,
             every: Duration::from_secs_f64(learner.validate_every_s),
             metre_cost: learner.validate_metre_cost,
             rounds_kept: learner.validate_rounds_kept as usize,
@@ -162,10 +200,19 @@ impl Validator {
         self.last.elapsed() >= self.every
     }
 
-    /// Runs the episodes (in parallel) for `policy`.
+    /// Runs the round's episodes (in parallel) for `policy`.
     pub fn evaluate(&self, policy: &Policy) -> Result<Validation> {
-        let results: Vec<Result<(f64, bool, f64)>> = self
-            .seeds
+        self.evaluate_on(&self.seeds, policy)
+    }
+
+    /// Runs the final selection's episodes (`learner.final_select_episodes`, in parallel) for
+    /// `policy`.
+    pub fn evaluate_final(&self, policy: &Policy) -> Result<Validation> {
+        self.evaluate_on(&self.final_seeds, policy)
+    }
+
+    fn evaluate_on(&self, seeds: &[u64], policy: &Policy) -> Result<Validation> {
+        let results: Vec<Result<(f64, bool, f64)>> = seeds
             .par_iter()
             .map(|&seed| {
                 let mut env = Env::new(&self.sim, self.source.clone())?;
@@ -229,6 +276,29 @@ impl Validator {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    fn v(coverage_mean: f64, collision_rate: f64, metres_mean: f64) -> Validation {
+        Validation { coverage_mean, coverage_worst: coverage_mean, collision_rate, metres_mean, score: 0.0 }
+    }
+
+    #[test]
+    fn the_final_pick_drives_least_per_coverage_among_the_safest_that_see_nearly_the_most() {
+        assert_eq!(pick_final(&[], 0.015), None);
+        // 1.60 %/m at 0.98; 1.70 at 0.97 (within 0.015 of 0.98): picked; 1.90 at 0.95 sees too
+        // little; 2.0 at 0.99 with a collision is not among the safest (and does not set the
+        // coverage bar).
+        let candidates = [v(0.98, 0.0, 61.25), v(0.97, 0.0, 57.06), v(0.95, 0.0, 50.0), v(0.99, 0.01, 49.5)];
+        let (eligible, chosen) = pick_final(&candidates, 0.015).unwrap();
+        assert_eq!(eligible, [true, true, false, false]);
+        assert_eq!(chosen, 1);
+        // With no slack only the most coverage qualifies; with a slack of 1 all the safest do.
+        assert_eq!(pick_final(&candidates, 0.0).unwrap(), (vec![true, false, false, false], 0));
+        assert_eq!(pick_final(&candidates, 1.0).unwrap().1, 2);
+        // Equals: the first. Nothing driven: 0 %/m, never above one that drove.
+        assert_eq!(pick_final(&[v(0.9, 0.0, 60.0), v(0.9, 0.0, 60.0)], 0.0).unwrap().1, 0);
+        assert_eq!(pick_final(&[v(0.1, 0.0, 0.0), v(0.1, 0.0, 1.0)], 0.5).unwrap().1, 1);
+        assert_eq!(v(0.5, 0.0, 0.0).per_metre(), 0.0);
+    }
 
     #[test]
     fn a_resumed_log_keeps_the_best_score_and_an_old_format_is_kept_aside() {

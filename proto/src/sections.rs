@@ -356,6 +356,16 @@ pub struct LearnerSection {
     /// `eval run --run` takes `best/`. Negative values ask the mean to beat the best round by
     /// that much, score units (coverage 0..1).
     pub final_average_margin: f64,
+    /// At the end of a run with validation: the run's policy is picked from the end-of-run mean,
+    /// the best round and the newest `final_average_rounds` round actors by this many episodes
+    /// on validation rooms of their own (seeds no round, training or held-out evaluation uses),
+    /// and written to `<run-dir>/final/`, which `eval run --run` then evaluates: the most
+    /// coverage per metre among the candidates with the fewest collisions and a mean coverage
+    /// within `final_select_coverage_slack` of the best candidate's. 0 = off, count.
+    pub final_select_episodes: u32,
+    /// How much mean coverage (0..1) a candidate of the final selection may give up against the
+    /// best candidate's and still be picked for driving less.
+    pub final_select_coverage_slack: f64,
     /// Period of the one-line progress log, seconds.
     pub progress_period_s: f64,
     /// Longest wait for replay (connect or a batch) before the learner gives up, seconds.
@@ -384,6 +394,8 @@ impl Default for LearnerSection {
             validate_average_rounds: 1,
             final_average_rounds: 1,
             final_average_margin: 0.05,
+            final_select_episodes: 0,
+            final_select_coverage_slack: 0.015,
             progress_period_s: 5.0,
             replay_timeout_s: 120.0,
             metrics_address: String::new(),
@@ -423,6 +435,8 @@ impl LearnerSection {
         range_u64("learner.validate_average_rounds", self.validate_average_rounds as u64, 1, 100)?;
         range_u64("learner.final_average_rounds", self.final_average_rounds as u64, 1, 100)?;
         range_f64("learner.final_average_margin", self.final_average_margin, -10.0, 10.0)?;
+        range_u64("learner.final_select_episodes", self.final_select_episodes as u64, 0, 10_000)?;
+        range_f64("learner.final_select_coverage_slack", self.final_select_coverage_slack, 0.0, 1.0)?;
         if !(self.wall_time_max_s.is_finite() && (0.0..=1.0e7).contains(&self.wall_time_max_s)) {
             return Err(SectionError {
                 field: "learner.wall_time_max_s".into(),
@@ -445,6 +459,12 @@ impl LearnerSection {
             return Err(SectionError {
                 field: "learner.final_average_rounds".into(),
                 message: "above 1 needs learner.validate_episodes > 0 (it averages validation rounds)".into(),
+            });
+        }
+        if self.final_select_episodes > 0 && self.validate_episodes == 0 {
+            return Err(SectionError {
+                field: "learner.final_select_episodes".into(),
+                message: "above 0 needs learner.validate_episodes > 0 (it picks among validation rounds)".into(),
             });
         }
         range_f64("learner.progress_period_s", self.progress_period_s, 0.05, 3600.0)?;

@@ -104,6 +104,10 @@ fn bounds_are_checked_with_the_field_and_range() {
     check("", &["learner.final_average_rounds=101"], &["learner.final_average_rounds", "[1, 100]"]);
     check("", &["learner.final_average_margin=11"], &["learner.final_average_margin", "[-10, 10]", "got 11"]);
     check("", &["learner.final_average_margin=nan"], &["learner.final_average_margin"]);
+    check("", &["learner.final_select_episodes=10001"], &["learner.final_select_episodes", "[0, 10000]"]);
+    check("", &["learner.final_select_coverage_slack=-0.1"], &["learner.final_select_coverage_slack", "[0, 1]"]);
+    let select = ["learner.final_select_episodes=10", "learner.validate_episodes=0"];
+    check("", &select, &["learner.final_select_episodes", "needs learner.validate_episodes"]);
     let average = ["learner.final_average_rounds=2", "learner.validate_episodes=0"];
     check("", &average, &["learner.final_average_rounds", "needs learner.validate_episodes"]);
     check("", &["learner.final_average_rounds=2", "learner.validate_episodes=4"], &[]);

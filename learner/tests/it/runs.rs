@@ -277,6 +277,9 @@ async fn an_average_that_validates_worse_than_the_best_round_is_set_aside() {
     let run_dir = tempfile::tempdir().unwrap();
     std::fs::create_dir_all(run_dir.path().join("average")).unwrap();
     std::fs::write(run_dir.path().join("average").join("ckpt-000000000001.bin"), b"stale").unwrap();
+    // Nor a final/ once the final selection is off (learner.final_select_episodes 0).
+    std::fs::create_dir_all(run_dir.path().join("final")).unwrap();
+    std::fs::write(run_dir.path().join("final").join("ckpt-000000000001.bin"), b"stale").unwrap();
     let overrides = ["learner.final_average_rounds=2", "learner.final_average_margin=-10"];
     let (run_dir, _, summary) = validated_run_in(run_dir, &overrides).await;
     let average = summary.average.clone().expect("validation rounds were done");
@@ -290,8 +293,77 @@ async fn an_average_that_validates_worse_than_the_best_round_is_set_aside() {
     let json = read_summary(run_dir.path());
     assert_eq!(json["average"]["kept"], false);
     assert!(!run_dir.path().join("average").exists(), "the stale average/ is gone");
+    assert!(!run_dir.path().join("final").exists() && json["final"].is_null(), "and the stale final/");
     let rejected = list_checkpoints(&run_dir.path().join("average-rejected")).unwrap();
     assert_eq!(rejected.len(), 1);
     assert_eq!(rejected[0].0, summary.updates);
     assert_eq!(list_checkpoints(&run_dir.path().join("best")).unwrap().len(), 1, "best/ is the run's policy");
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_final_selection_writes_the_pick_among_mean_best_and_rounds() {
+    // The tiny run keeps 3 rounds; the candidates are their mean, the best round and the round
+    // actors that are not the best one, scored on 3 rooms of their own.
+    let overrides =
+        ["learner.final_average_rounds=3", "learner.validate_rounds_kept=3", "learner.final_select_episodes=3"];
+    let (run_dir, config, summary) = validated_run(&overrides).await;
+    let dir = run_dir.path();
+    let picked = summary.final_policy.clone().expect("validation rounds were done");
+    let text = std::fs::read_to_string(dir.join("final-selection.csv")).unwrap();
+    let mut lines = text.lines();
+    assert_eq!(lines.next(), Some(learner::FINAL_SELECTION_HEADER));
+    let column = |name: &str| learner::FINAL_SELECTION_HEADER.split(',').position(|c| c == name).unwrap();
+    let rows: Vec<Vec<String>> = lines.map(|l| l.split(',').map(str::to_string).collect()).collect();
+    assert_eq!(rows.len(), picked.candidates as usize, "{text}");
+    let names: Vec<&str> = rows.iter().map(|r| r[0].as_str()).collect();
+    assert_eq!(&names[..2], ["mean", "best"], "{text}");
+    assert!(names[2..].iter().all(|n| *n == "round") && rows.len() >= 3, "{text}");
+    let number = |row: &Vec<String>, name: &str| row[column(name)].parse::<f64>().unwrap();
+    let chosen: Vec<&Vec<String>> = rows.iter().filter(|r| r[column("chosen")] == "1").collect();
+    assert_eq!(chosen.len(), 1, "{text}");
+    let chosen = chosen[0];
+    assert_eq!(chosen[column("eligible")], "1");
+    assert_eq!(chosen[0], picked.candidate);
+    assert_eq!(number(chosen, "round_updates") as u64, picked.round_updates);
+    // The rule, on the logged numbers: eligible = the fewest collisions and coverage within the
+    // slack of the best such; the pick drives least per coverage among them.
+    let fewest = rows.iter().map(|r| number(r, "collision_rate")).fold(f64::MAX, f64::min);
+    let safest: Vec<&Vec<String>> = rows.iter().filter(|r| number(r, "collision_rate") <= fewest).collect();
+    let top = safest.iter().map(|r| number(r, "coverage_mean")).fold(f64::MIN, f64::max);
+    for row in &rows {
+        let eligible = number(row, "collision_rate") <= fewest
+            && number(row, "coverage_mean") >= top - config.learner.final_select_coverage_slack - 1e-5;
+        assert_eq!(row[column("eligible")] == "1", eligible, "{row:?} in {text}");
+        if eligible {
+            assert!(number(row, "per_metre") <= number(chosen, "per_metre") + 1e-4, "{row:?} in {text}");
+        }
+    }
+    let json = read_summary(dir);
+    assert_eq!(json["final"]["candidate"], picked.candidate.as_str());
+    assert_eq!(json["final"]["episodes"], 3);
+    // final/ holds exactly one checkpoint, tagged with the final update count, whose actor is the
+    // pick's: the best round's in best/, the mean's in average/ or average-rejected/, a round's
+    // in rounds/.
+    let kept = list_checkpoints(&dir.join("final")).unwrap();
+    assert_eq!(kept.len(), 1);
+    assert_eq!(kept[0].0, summary.updates);
+    let source = match picked.candidate.as_str() {
+        "best" => list_checkpoints(&dir.join("best")).unwrap().pop().unwrap().1,
+        "mean" => {
+            let folder = if summary.average.as_ref().unwrap().kept { "average" } else { "average-rejected" };
+            list_checkpoints(&dir.join(folder)).unwrap().pop().unwrap().1
+        }
+        _ => {
+            let rounds = list_checkpoints(&dir.join("rounds")).unwrap();
+            rounds.into_iter().find(|(u, _)| *u == picked.round_updates).expect("the round is kept").1
+        }
+    };
+    let (obs_dim, n) = (config.agent.obs_dim, 3);
+    let obs: Vec<f32> = (0..obs_dim * n).map(|i| (i % 7) as f32 / 7.0).collect();
+    let act = |mut policy: Policy| {
+        let mut out = vec![0.0; n * config.agent.action_dim];
+        policy.act(&obs, n, &mut out);
+        out
+    };
+    assert_eq!(act(load_agent(&config, &kept[0].1).policy()), act(load_agent(&config, &source).policy()));
 }
