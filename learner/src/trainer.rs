@@ -355,8 +355,8 @@ impl Trainer {
             best_updates = Some(saved.updates);
             candidates.push(("best", saved.updates, agent.actor().valid()));
         }
-        let skip = self.round_actors.len().saturating_sub(learner.final_average_rounds as usize);
-        for (updates, actor) in self.round_actors.range(skip..) {
+        let oldest = self.round_actors.len().saturating_sub(learner.final_average_rounds as usize);
+        for (updates, actor) in self.round_actors.range(oldest..) {
             // The best round's own actor is already in (as `best`) unless rounds score means.
             if learner.validate_average_rounds > 1 || best_updates != Some(*updates) {
                 candidates.push(("round", *updates, actor.clone()));
