@@ -8,6 +8,9 @@
 //!
 //! Score = mean coverage - share of episodes with a collision - `learner.validate_metre_cost` x
 //! mean metres driven (0 by default: coverage alone).
+//!
+//! At the end of a run the final selection (`learner.final_select_episodes`) scores its
+//! candidates on rooms of its own ([`Validator::evaluate_final`]) and picks by [`pick_final`].
 
 use crate::checkpoint::{write_checkpoint, LearnerCheckpoint};
 use anyhow::{Context, Result};
