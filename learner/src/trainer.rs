@@ -389,10 +389,7 @@ impl Trainer {
                 (i == chosen) as u8
             ));
         }
-        let csv_path = self.run_dir.join("final-selection.csv");
-        let tmp = self.run_dir.join("final-selection.csv.tmp");
-        std::fs::write(&tmp, csv).with_context(|| format!("writing {}", tmp.display()))?;
-        std::fs::rename(&tmp, &csv_path).with_context(|| format!("writing {}", csv_path.display()))?;
+        write_atomic(&self.run_dir.join("final-selection.csv"), csv.as_bytes())?;
         let (name, round_updates, actor) = &candidates[chosen];
         write_checkpoint(&final_dir, &self.checkpoint_state(Some(actor))?, 1)?;
         let v = scores[chosen];
@@ -650,12 +647,19 @@ impl Trainer {
 
 /// Writes `<run-dir>/learner-summary.json` atomically.
 pub fn write_summary(run_dir: &Path, summary: &LearnerSummary) -> anyhow::Result<()> {
-    let path = run_dir.join("learner-summary.json");
-    let tmp = run_dir.join("learner-summary.json.tmp");
     let mut text = serde_json::to_string_pretty(summary).context("encoding the summary")?;
     text.push('\n');
-    std::fs::write(&tmp, text).with_context(|| format!("writing {}", tmp.display()))?;
-    std::fs::rename(&tmp, &path).with_context(|| format!("writing {}", path.display()))?;
+    write_atomic(&run_dir.join("learner-summary.json"), text.as_bytes())
+}
+
+/// Writes `bytes` to `<path>.tmp`, then renames it over `path`: a reader sees the old file or
+/// the new one, never a part.
+fn write_atomic(path: &Path, bytes: &[u8]) -> anyhow::Result<()> {
+    let mut tmp = path.as_os_str().to_owned();
+    tmp.push(".tmp");
+    let tmp = PathBuf::from(tmp);
+    std::fs::write(&tmp, bytes).with_context(|| format!("writing {}", tmp.display()))?;
+    std::fs::rename(&tmp, path).with_context(|| format!("writing {}", path.display()))?;
     Ok(())
 }
 

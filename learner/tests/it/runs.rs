@@ -69,6 +69,15 @@ fn load_agent(config: &LearnerConfig, path: &Path) -> ddpg::Agent {
     ddpg::Agent::from_checkpoint_bytes(&config.agent, &config.noise, &checkpoint.agent).unwrap()
 }
 
+/// `policy`'s actions for three fixed observations: equal for equal actors.
+fn probe_actions(config: &LearnerConfig, mut policy: Policy) -> Vec<f32> {
+    let (obs_dim, n) = (config.agent.obs_dim, 3);
+    let obs: Vec<f32> = (0..obs_dim * n).map(|i| (i % 5) as f32 / 5.0).collect();
+    let mut out = vec![0.0; n * config.agent.action_dim];
+    policy.act(&obs, n, &mut out);
+    out
+}
+
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_run_broadcasts_weights_stops_on_the_episode_budget_and_resumes() {
     let run_dir = tempfile::tempdir().unwrap();
@@ -258,13 +267,7 @@ async fn the_average_policy_is_the_mean_of_the_newest_rounds() {
     let load = |path: &Path| load_agent(&config, path);
     let actors: Vec<_> = rounds.iter().map(|(_, path)| load(path).actor().valid()).collect();
     let expected = Policy::from_actor(&config.agent, &ddpg::average_modules(&actors).unwrap(), 0);
-    let (obs_dim, n) = (config.agent.obs_dim, 3);
-    let obs: Vec<f32> = (0..obs_dim * n).map(|i| (i % 5) as f32 / 5.0).collect();
-    let act = |mut policy: Policy| {
-        let mut out = vec![0.0; n * config.agent.action_dim];
-        policy.act(&obs, n, &mut out);
-        out
-    };
+    let act = |policy: Policy| probe_actions(&config, policy);
     let got = act(load(&kept[0].1).policy());
     assert_eq!(got, act(expected), "average/ holds the mean of the two round actors");
     assert_ne!(got, act(load(&rounds[1].1).policy()), "and not the newest round's own");
@@ -358,12 +361,6 @@ async fn the_final_selection_writes_the_pick_among_mean_best_and_rounds() {
             rounds.into_iter().find(|(u, _)| *u == picked.round_updates).expect("the round is kept").1
         }
     };
-    let (obs_dim, n) = (config.agent.obs_dim, 3);
-    let obs: Vec<f32> = (0..obs_dim * n).map(|i| (i % 7) as f32 / 7.0).collect();
-    let act = |mut policy: Policy| {
-        let mut out = vec![0.0; n * config.agent.action_dim];
-        policy.act(&obs, n, &mut out);
-        out
-    };
-    assert_eq!(act(load_agent(&config, &kept[0].1).policy()), act(load_agent(&config, &source).policy()));
+    let act = |path: &Path| probe_actions(&config, load_agent(&config, path).policy());
+    assert_eq!(act(&kept[0].1), act(&source));
 }
