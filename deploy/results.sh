@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # Reproduces the README's results table: trains the paper preset (configs/paper.toml) and the
 # default (configs/default.toml) with deploy/local.sh, timing each run from launch to exit,
-# evaluates both, the classical explorers (frontier nearest/largest, GWO, random walk) and the
+# evaluates both, the classical explorers (frontier nearest/largest/gain, GWO, random walk) and the
 # path follower on the default config's frontier features alone (nothing learned) on the
 # simple room, the obstacles room (the paper's start plus 30 random starts each) and 50
 # held-out procedural rooms, evaluation seed 1, and prints the markdown table.
@@ -31,9 +31,10 @@ train() { # name config
 
 train paper "$root/configs/paper.toml"
 train default "$root/configs/default.toml"
-for c in frontier-nearest frontier-largest gwo random follower; do
+for c in frontier-nearest frontier-largest frontier-gain gwo random follower; do
   "$eval_bin" run --controller "$c" "${common[@]}" --out "$out/$c" | tee "$out/$c.txt"
 done
 "$eval_bin" report "DDPG, paper preset (configs/paper.toml)=$out/paper" "DDPG, default=$out/default" \
-  "frontier, nearest=$out/frontier-nearest" "frontier, largest=$out/frontier-largest" "GWO=$out/gwo" \
+  "frontier, nearest=$out/frontier-nearest" "frontier, largest=$out/frontier-largest" \
+  "frontier, gain per metre=$out/frontier-gain" "GWO=$out/gwo" \
   "random walk=$out/random" "path follower on the frontier features=$out/follower" | tee "$out/table.md"

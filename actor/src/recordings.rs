@@ -68,7 +68,7 @@ impl Recordings {
 
     /// Call right after env `env_id` was reset for its episode `episode_id`.
     pub fn episode_started(&mut self, env_id: usize, env: &Env, episode_id: u64, seed: u64, policy_version: u64) {
-        if env_id != RECORDED_ENV || episode_id % self.every_episodes != 0 {
+        if env_id != RECORDED_ENV || !episode_id.is_multiple_of(self.every_episodes) {
             return;
         }
         self.close();

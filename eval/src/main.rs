@@ -65,7 +65,7 @@ struct RunArgs {
     /// Override a config field: --set section.field=value (repeatable).
     #[arg(long = "set")]
     sets: Vec<String>,
-    /// ddpg (a checkpoint), frontier-nearest, frontier-largest, gwo, random or follower (the path
+    /// ddpg (a checkpoint), frontier-nearest, frontier-largest, frontier-gain, gwo, random or follower (the path
     /// follower on the frontier features alone: the base of robot.residual_follower).
     #[arg(long)]
     controller: Option<String>,

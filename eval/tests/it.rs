@@ -298,7 +298,8 @@ fn baselines_drive_by_their_own_commands_and_the_follower_needs_the_features() {
     let off = eval_bin()
         .args(["run", "--controller", "follower", "--quiet", "--set", "observation.frontier=false"])
         .args(["--set", "observation.previous_action=false", "--set", "agent.obs_dim=50"])
-        .args(["--set", "reward.frontier_progress=0"])
+        .args(["--set", "reward.frontier_progress=0", "--set", "observation.frontier_goal=\"nearest\""])
+        .args(["--set", "agent.guide_weight=0", "--set", "agent.guide_q_filter=false"])
         .output()
         .unwrap();
     assert!(!off.status.success());

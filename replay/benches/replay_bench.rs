@@ -34,7 +34,7 @@ fn record(i: u64) -> Transition {
     t.actor_id = 0;
     t.sequence = i;
     t.obs_dim = OBS_DIM as u32;
-    t.flags = if i % 100 == 0 { FLAG_TERMINAL } else { 0 };
+    t.flags = if i.is_multiple_of(100) { FLAG_TERMINAL } else { 0 };
     t.reward = (i % 13) as f32;
     t.action = [0.1, -0.2];
     for j in 0..OBS_DIM {

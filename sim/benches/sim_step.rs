@@ -4,7 +4,9 @@
 //! other load on the machine) and per wall-second; also counts heap allocations inside `step`.
 //!
 //! `sim_step_default_toml` steps with configs/default.toml's sim sections (frontier features on;
-//! `--default-toml` runs that one alone).
+//! `--default-toml` runs that one and the next two alone); `sim_step_frontier_nearest` and
+//! `sim_step_frontier_gain` with those sections and `observation.frontier_goal` set either way,
+//! `sim_step_frontier_gain_every_4` with the gain choice made every 4th step.
 //!
 //! Run: `cargo bench -p sim --bench sim_step`
 
@@ -155,8 +157,20 @@ fn main() {
     let file = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../configs/default.toml");
     let trained = SimConfig::from_file(&file, &["agent", "noise", "run", "actor", "replay", "learner"])
         .expect("configs/default.toml");
+    // The same with the features pointing at the gain choice (a full search and a visibility
+    // scan per frontier cluster every step).
+    let mut gain = trained.clone();
+    gain.observation.frontier_goal = sim::config::FrontierGoal::Gain;
+    gain.observation.frontier = true;
+    let mut gain_every_4 = gain.clone();
+    gain_every_4.observation.frontier_gain_every_steps = 4;
+    let mut nearest = trained.clone();
+    nearest.observation.frontier_goal = sim::config::FrontierGoal::Nearest;
     if std::env::args().any(|a| a == "--default-toml") {
         bench_single("sim_step_default_toml", &trained, steps / 4, reps);
+        bench_single("sim_step_frontier_nearest", &nearest, steps / 4, reps);
+        bench_single("sim_step_frontier_gain", &gain, steps / 4, reps);
+        bench_single("sim_step_frontier_gain_every_4", &gain_every_4, steps / 4, reps);
         return;
     }
     bench_single("sim_step", &default, steps, reps);
@@ -165,6 +179,9 @@ fn main() {
     }
     bench_single("sim_step_paper_period", &SimConfig::paper(), steps, reps);
     bench_single("sim_step_default_toml", &trained, steps / 4, reps);
+    bench_single("sim_step_frontier_nearest", &nearest, steps / 4, reps);
+    bench_single("sim_step_frontier_gain", &gain, steps / 4, reps);
+    bench_single("sim_step_frontier_gain_every_4", &gain_every_4, steps / 4, reps);
     for (k, threads) in [(16, 1), (16, 2)] {
         bench_batch(&default, k, threads, steps / 16 / 2, reps);
     }

@@ -86,6 +86,18 @@ pub struct ObservationConfig {
     /// length, 0 for none (0 sectors = off). The three features point at one frontier; these
     /// say where the others are, the laser's blind sector included.
     pub frontier_sectors: u32,
+    /// Which frontier the three features (and `reward.frontier_progress`) point at: `nearest`,
+    /// the one with the shortest path, kept while no other is 1 m nearer (the nearest-frontier
+    /// explorer's choice), or `gain`, the cluster with the most unobserved cells in laser range
+    /// of its goal per metre of path plus `frontier_gain_offset_m`, chosen afresh every step
+    /// (the `frontier-gain` explorer's choice; `Planner::gain_frontier`).
+    pub frontier_goal: FrontierGoal,
+    /// The gain choice's path-length offset, metres.
+    pub frontier_gain_offset_m: f64,
+    /// The gain choice chooses every this many steps and keeps its goal in between while it is
+    /// a reachable frontier (1: every step, as the `frontier-gain` explorer does). Each choice
+    /// searches the whole room; a kept goal needs only the search the nearest choice makes.
+    pub frontier_gain_every_steps: u32,
     /// Append the previous step's command after the other features: v / v_max and w / w_max,
     /// as commanded (clamped to the robot's limits, before the collision monitor), both 0 after
     /// a reset. A deterministic policy sees only the current scan; with its last turn it can
@@ -104,9 +116,22 @@ impl Default for ObservationConfig {
             frontier_stall_steps: 0,
             frontier_drop_radius_cells: 1,
             frontier_sectors: 0,
+            frontier_goal: FrontierGoal::Nearest,
+            frontier_gain_offset_m: 1.0,
+            frontier_gain_every_steps: 1,
             previous_action: false,
         }
     }
+}
+
+/// `observation.frontier_goal`: how the frontier features choose their frontier.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum FrontierGoal {
+    /// The nearest by path length, sticky (`Planner::nearest_frontier_sticky`).
+    Nearest,
+    /// The most unobserved cells in view per metre of path (`Planner::gain_frontier`).
+    Gain,
 }
 
 /// `[world]`: which ground-truth map the robot explores.
@@ -639,6 +664,11 @@ impl SimConfig {
         c.range_u32("observation.frontier_sectors", ob.frontier_sectors, 0, 64);
         if ob.frontier_sectors > 0 && !ob.frontier {
             c.fail("observation.frontier_sectors", "needs observation.frontier = true".into());
+        }
+        c.range_open_low("observation.frontier_gain_offset_m", ob.frontier_gain_offset_m, 0.0, 100.0);
+        c.range_u32("observation.frontier_gain_every_steps", ob.frontier_gain_every_steps, 1, 1000);
+        if ob.frontier_goal == FrontierGoal::Gain && !ob.frontier {
+            c.fail("observation.frontier_goal", "\"gain\" needs observation.frontier = true".into());
         }
         let e = &self.episode;
         c.range_u32("episode.max_steps", e.max_steps, 1, 1_000_000);

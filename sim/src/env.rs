@@ -6,7 +6,9 @@
 //! `bump_identical_poses` identical poses, explored at `explored_coverage`, truncated at
 //! `max_steps`). No I/O, no allocation per step, deterministic given the reset seed.
 
-use crate::config::{ClearanceFrom, RangeTerm, SimConfig, StartConfig, FRONTIER_FEATURES, PREVIOUS_ACTION_FEATURES};
+use crate::config::{
+    ClearanceFrom, FrontierGoal, RangeTerm, SimConfig, StartConfig, FRONTIER_FEATURES, PREVIOUS_ACTION_FEATURES,
+};
 use crate::grid::{GridError, GroundTruth};
 use crate::laser::{cast, BeamLayout};
 use crate::occupancy::OccupancyMap;
@@ -212,6 +214,8 @@ struct FrontierFeatures {
     progress_m: f64,
     /// The path point the features point at (`None` with no frontier to go to).
     target: Option<Point2<f64>>,
+    /// Steps since the gain choice last chose (`observation.frontier_gain_every_steps`).
+    since_choice: u32,
     /// Whether `planner` holds the map as of the last scan, so the next scan's cells suffice
     /// to update it (`Planner::update_cells`); cleared by `reset`.
     synced: bool,
@@ -238,6 +242,7 @@ impl Env {
                 steps_at_goal: 0,
                 progress: GoalProgress::default(),
                 progress_m: 0.0,
+                since_choice: 0,
                 target: None,
                 synced: false,
             })
@@ -302,6 +307,7 @@ impl Env {
             f.steps_at_goal = 0;
             f.progress.reset();
             f.progress_m = 0.0;
+            f.since_choice = 0;
             f.synced = false;
         }
         self.scan();
@@ -425,8 +431,13 @@ impl Env {
         let mut before = f.goal.and_then(|g| f.planner.distance_m(g));
         f.progress_m = 0.0;
         // Bounded: each round drops a frontier or ends the loop.
+        f.since_choice = f.since_choice.saturating_add(1);
         for _ in 0..4 {
-            if o.frontier_sectors > 0 {
+            let gain = o.frontier_goal == FrontierGoal::Gain;
+            // The gain choice's goal, kept for `frontier_gain_every_steps` while a frontier.
+            let keep =
+                f.goal.filter(|&g| gain && f.since_choice < o.frontier_gain_every_steps && f.planner.is_frontier(g));
+            if o.frontier_sectors > 0 || (gain && keep.is_none()) {
                 f.planner.search(&at, false);
             } else {
                 // As far as the sticky choice and the previous goal's distance need.
@@ -438,7 +449,19 @@ impl Env {
                 let now = f.goal.and_then(|g| f.planner.distance_m(g)).unwrap_or(before);
                 f.progress_m = (before - now).clamp(-bound, bound);
             }
-            let Some(goal) = f.planner.nearest_frontier_sticky(f.goal, crate::explore::STICKY_MARGIN_M) else {
+            let choice = match o.frontier_goal {
+                FrontierGoal::Nearest => f.planner.nearest_frontier_sticky(f.goal, crate::explore::STICKY_MARGIN_M),
+                // search_near searched everything when the kept goal is unreachable.
+                FrontierGoal::Gain => match keep.filter(|&g| f.planner.distance_m(g).is_some()) {
+                    Some(g) => Some(g),
+                    None => {
+                        f.since_choice = 0;
+                        let range_m = self.layout.max_range_m();
+                        f.planner.gain_frontier(range_m, crate::explore::GAIN_RAYS, o.frontier_gain_offset_m)
+                    }
+                },
+            };
+            let Some(goal) = choice else {
                 f.goal = None;
                 break;
             };

@@ -24,13 +24,14 @@ pub trait Explorer: Send {
 }
 
 /// The explorers by name, for command lines.
-pub const EXPLORERS: &[&str] = &["frontier-nearest", "frontier-largest", "gwo", "random", "follower"];
+pub const EXPLORERS: &[&str] = &["frontier-nearest", "frontier-largest", "frontier-gain", "gwo", "random", "follower"];
 
 /// Builds an explorer by name (see [`EXPLORERS`]).
 pub fn by_name(name: &str, env: &Env) -> Option<Box<dyn Explorer>> {
     Some(match name {
         "frontier-nearest" | "frontier" => Box::new(FrontierExplorer::new(env, FrontierChoice::Nearest)),
         "frontier-largest" => Box::new(FrontierExplorer::new(env, FrontierChoice::Largest)),
+        "frontier-gain" => Box::new(FrontierExplorer::new(env, FrontierChoice::Gain)),
         "gwo" => Box::new(GwoExplorer::new(env, GwoParams::default())),
         "random" => Box::new(RandomWalk::default()),
         "follower" => Box::new(FeatureFollower),
@@ -267,6 +268,12 @@ pub fn front_range_m(env: &Env, half_angle_rad: f64) -> f64 {
 /// A frontier goal is kept until another is this much nearer, metres.
 pub const STICKY_MARGIN_M: f64 = 1.0;
 
+/// The gain choice's path-length offset, metres ([`Planner::gain_frontier`]).
+pub const GAIN_OFFSET_M: f64 = 1.0;
+
+/// Rays of the gain choice's visibility scan from each frontier goal.
+pub const GAIN_RAYS: usize = 32;
+
 /// How the frontier explorer picks among frontier clusters.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum FrontierChoice {
@@ -274,6 +281,9 @@ pub enum FrontierChoice {
     Nearest,
     /// The cluster with the most frontier cells (ties: nearer).
     Largest,
+    /// The cluster with the most unobserved cells in laser range of its goal per metre of path
+    /// ([`Planner::gain_frontier`], offset [`GAIN_OFFSET_M`]), chosen afresh every period.
+    Gain,
 }
 
 /// Frontier-based exploration (Yamauchi 1997, as explore_lite does it): replans every period on
@@ -327,6 +337,10 @@ impl FrontierExplorer {
                     .max_by(|a, b| a.size.cmp(&b.size).then(b.distance_m.total_cmp(&a.distance_m)))
                     .map(|f| f.goal)
             }
+            FrontierChoice::Gain => {
+                self.planner.search(&at, false);
+                self.planner.gain_frontier(env.beams().max_range_m(), GAIN_RAYS, GAIN_OFFSET_M)
+            }
         }
     }
 }
@@ -336,6 +350,7 @@ impl Explorer for FrontierExplorer {
         match self.choice {
             FrontierChoice::Nearest => "frontier-nearest",
             FrontierChoice::Largest => "frontier-largest",
+            FrontierChoice::Gain => "frontier-gain",
         }
     }
 

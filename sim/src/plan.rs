@@ -124,6 +124,22 @@ pub struct Planner {
     visited: Vec<u32>,
     buckets: [Vec<u32>; BUCKETS],
     start: usize,
+    /// Scratch of [`Planner::gain_frontier`], kept so a warm step allocates nothing.
+    gain: GainScratch,
+}
+
+/// [`Planner::gain_frontier`]'s reused buffers: cluster marks (a cell is marked when it holds
+/// the current epoch), the flood's stack and the visibility scan's rays as coarse-cell offsets.
+#[derive(Debug, Clone, Default)]
+struct GainScratch {
+    mark: Vec<u32>,
+    epoch: u32,
+    stack: Vec<u32>,
+    /// For `(range_m bits, rays)`: every ray's cells as offsets from the scanning cell, the
+    /// rays one after another, `ray_ends[k]` past ray k's last.
+    key: Option<(u64, usize)>,
+    ray_cells: Vec<(i32, i32)>,
+    ray_ends: Vec<usize>,
 }
 
 impl Planner {
@@ -157,6 +173,7 @@ impl Planner {
             visited: Vec::with_capacity(n),
             buckets: Default::default(),
             start: 0,
+            gain: GainScratch::default(),
         }
     }
 
@@ -607,6 +624,124 @@ impl Planner {
         out
     }
 
+    /// After a full [`Planner::search`]: the frontier cluster with the most unobserved cells
+    /// in view of its goal per metre of path (Gonzalez-Banos and Latombe 2002's cost-utility
+    /// choice): the goal (its reached cell nearest the start, the lowest index of equals) of the
+    /// cluster (8-connected reached frontier cells) maximising
+    /// (`gain` + 1) / (path length + `offset_m`), the nearer of equals; `None` with no reached
+    /// frontier. `gain` counts the unobserved map cells a 360-degree scan of `rays` rays from
+    /// the goal cell's centre reaches within `range_m` (as [`Planner::visible_unknown`] from
+    /// that point, the rays' cells taken as offsets from the cell). The offset keeps a frontier
+    /// next to the robot from winning on its distance alone. One scan per cluster; no heap
+    /// allocation once the buffers have grown.
+    pub fn gain_frontier(&mut self, range_m: f64, rays: usize, offset_m: f64) -> Option<usize> {
+        self.prepare_rays(range_m, rays);
+        let mut g = std::mem::take(&mut self.gain);
+        if g.mark.len() != self.len() {
+            g.mark = vec![0; self.len()];
+            g.epoch = 0;
+        }
+        g.epoch = g.epoch.wrapping_add(1);
+        if g.epoch == 0 {
+            g.mark.fill(0);
+            g.epoch = 1;
+        }
+        let (w, h) = (self.width as i64, self.height as i64);
+        let mut best: Option<(f64, usize)> = None;
+        // Bounded: every reached frontier cell is marked once.
+        for k in 0..self.visited.len() {
+            let seed = self.visited[k] as usize;
+            if g.mark[seed] == g.epoch || !self.is_frontier(seed) {
+                continue;
+            }
+            g.mark[seed] = g.epoch;
+            g.stack.clear();
+            g.stack.push(seed as u32);
+            let mut goal = seed;
+            while let Some(c) = g.stack.pop() {
+                let c = c as usize;
+                if (self.dist[c], c) < (self.dist[goal], goal) {
+                    goal = c;
+                }
+                let (x, y) = ((c % self.width) as i64, (c / self.width) as i64);
+                for dy in -1..=1 {
+                    for dx in -1..=1 {
+                        let (nx, ny) = (x + dx, y + dy);
+                        if nx < 0 || ny < 0 || nx >= w || ny >= h {
+                            continue;
+                        }
+                        let m = (ny * w + nx) as usize;
+                        if g.mark[m] != g.epoch && self.dist[m] != UNREACHED && self.is_frontier(m) {
+                            g.mark[m] = g.epoch;
+                            g.stack.push(m as u32);
+                        }
+                    }
+                }
+            }
+            let gain = self.scan_unknown(goal, &g) as f64 + 1.0;
+            let distance_m = self.distance_m(goal).unwrap_or(f64::INFINITY);
+            let value = gain / (distance_m + offset_m);
+            if best.is_none_or(|(b, _)| value > b) {
+                best = Some((value, goal));
+            }
+        }
+        self.gain = g;
+        best.map(|(_, goal)| goal)
+    }
+
+    /// Builds the gain scan's ray offsets for `(range_m, rays)` unless they are built: the
+    /// cells [`Planner::visible_unknown`]'s half-cell steps cross from a cell's centre.
+    fn prepare_rays(&mut self, range_m: f64, rays: usize) {
+        let key = (range_m.to_bits(), rays);
+        if self.gain.key == Some(key) {
+            return;
+        }
+        let g = &mut self.gain;
+        g.key = Some(key);
+        g.ray_cells.clear();
+        g.ray_ends.clear();
+        let steps = (range_m / (0.5 * self.cell_m)).ceil() as usize;
+        for k in 0..rays {
+            let a = k as f64 * std::f64::consts::TAU / rays as f64;
+            let d = Vector2::new(a.cos(), a.sin()) * 0.5;
+            let mut last = (i32::MAX, i32::MAX);
+            for s in 1..=steps {
+                // In cell units from the centre of cell (0, 0).
+                let p = Vector2::new(0.5, 0.5) + d * s as f64;
+                let cell = (p.x.floor() as i32, p.y.floor() as i32);
+                if cell != last {
+                    g.ray_cells.push(cell);
+                    last = cell;
+                }
+            }
+            g.ray_ends.push(g.ray_cells.len());
+        }
+    }
+
+    /// Unobserved map cells along the prepared rays from `cell` (a ray stops at an occupied
+    /// cell or the grid's edge).
+    fn scan_unknown(&self, cell: usize, g: &GainScratch) -> u32 {
+        let (x, y) = ((cell % self.width) as i32, (cell / self.width) as i32);
+        let (w, h) = (self.width as i32, self.height as i32);
+        let mut total = 0;
+        let mut from = 0;
+        for &end in &g.ray_ends {
+            for &(dx, dy) in &g.ray_cells[from..end] {
+                let (nx, ny) = (x + dx, y + dy);
+                if nx < 0 || ny < 0 || nx >= w || ny >= h {
+                    break;
+                }
+                let c = (ny * w + nx) as usize;
+                if self.occupied[c] {
+                    break;
+                }
+                total += self.unknown[c] as u32;
+            }
+            from = end;
+        }
+        total
+    }
+
     /// Unobserved map cells a 360-degree scan of `rays` rays from `at` would reach within
     /// `range_m` on the coarse grid (rays stop at occupied cells). Each coarse cell counts once
     /// per ray.
@@ -761,6 +896,85 @@ mod tests {
             }
             None
         }
+    }
+
+    #[test]
+    fn the_gain_choice_is_the_best_cluster_by_the_straightforward_scan() {
+        // On partly seen rooms: the choice's value by the float scan from its goal's centre
+        // (`visible_unknown`) is within 5 % of the best cluster's by that scan (the offset rays
+        // can differ where a ray runs along a cell edge), and the two scans agree closely.
+        let config = SimConfig::default();
+        let source =
+            MapSource::Procedural { config: config.world.procedural.clone(), resolution_m: config.world.resolution_m };
+        let mut chosen = 0;
+        for seed in 1..=12u64 {
+            let mut env = Env::new(&config, source.clone()).unwrap();
+            env.reset(seed, &Start::Random).unwrap();
+            let mut planner = Planner::new(&env.world().truth, 0.2);
+            for step in 0..100u64 {
+                env.step([0.3, if (step / 12) % 2 == 0 { 0.3 } else { -0.25 }]).unwrap();
+                if env.episode().end.is_some() {
+                    break;
+                }
+                if step % 3 != 0 {
+                    continue;
+                }
+                planner.update(env.occupancy());
+                let at = Point2::from(env.pose().translation.vector);
+                planner.search(&at, false);
+                let value = |p: &Planner, goal: usize| {
+                    (p.visible_unknown(&p.center(goal), 4.0, 32) as f64 + 1.0) / (p.distance_m(goal).unwrap() + 1.0)
+                };
+                // The clusters' goals, straightforwardly: flood each cluster from its lowest
+                // cell, keep its least (distance, index) cell.
+                let mut label = vec![false; planner.len()];
+                let mut goals = Vec::new();
+                for seed in 0..planner.len() {
+                    if label[seed] || planner.dist[seed] == UNREACHED || !planner.is_frontier(seed) {
+                        continue;
+                    }
+                    let (mut stack, mut goal) = (vec![seed], seed);
+                    label[seed] = true;
+                    while let Some(c) = stack.pop() {
+                        if (planner.dist[c], c) < (planner.dist[goal], goal) {
+                            goal = c;
+                        }
+                        let (x, y) = ((c % planner.width) as i64, (c / planner.width) as i64);
+                        for (dx, dy) in (-1..=1).flat_map(|dy| (-1..=1).map(move |dx| (dx, dy))) {
+                            let (nx, ny) = (x + dx, y + dy);
+                            if nx < 0 || ny < 0 || nx >= planner.width as i64 || ny >= planner.height as i64 {
+                                continue;
+                            }
+                            let m = (ny * planner.width as i64 + nx) as usize;
+                            if !label[m] && planner.dist[m] != UNREACHED && planner.is_frontier(m) {
+                                label[m] = true;
+                                stack.push(m);
+                            }
+                        }
+                    }
+                    goals.push(goal);
+                }
+                assert_eq!(goals.len(), planner.frontiers().len(), "seed {seed} step {step}");
+                let best = goals.iter().map(|&g| value(&planner, g)).fold(f64::MIN, f64::max);
+                let Some(goal) = planner.gain_frontier(4.0, 32, 1.0) else {
+                    assert!(goals.is_empty(), "seed {seed} step {step}");
+                    continue;
+                };
+                assert!(goals.contains(&goal), "seed {seed} step {step}: {goal} is no cluster's goal");
+                assert!(
+                    value(&planner, goal) >= 0.95 * best,
+                    "seed {seed} step {step}: {} vs {best}",
+                    value(&planner, goal)
+                );
+                for &g in &goals {
+                    let (a, b) =
+                        (planner.scan_unknown(g, &planner.gain), planner.visible_unknown(&planner.center(g), 4.0, 32));
+                    assert!(a.abs_diff(b) as f64 <= 0.05 * b as f64 + 8.0, "seed {seed} step {step}: {a} vs {b}");
+                }
+                chosen += 1;
+            }
+        }
+        assert!(chosen >= 30, "too few choices compared: {chosen}");
     }
 
     #[test]

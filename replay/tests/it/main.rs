@@ -41,7 +41,7 @@ fn record(i: u64, actor_id: u32) -> Transition {
     t.sequence = i;
     t.policy_version = i / 7;
     t.obs_dim = OBS_DIM as u32;
-    t.flags = if i % 5 == 0 { FLAG_TERMINAL } else { 0 };
+    t.flags = if i.is_multiple_of(5) { FLAG_TERMINAL } else { 0 };
     t.reward = i as f32 * 0.5;
     t.action = [i as f32, -(i as f32)];
     for j in 0..OBS_DIM {

@@ -46,6 +46,8 @@ fn the_shipped_configs_parse() {
     expected.observation.frontier = true;
     expected.observation.frontier_stall_steps = 8;
     expected.observation.previous_action = true;
+    expected.observation.frontier_goal = sim::config::FrontierGoal::Gain;
+    expected.observation.frontier_gain_every_steps = 4;
     assert_eq!(default, expected);
     let paper = SimConfig::from_file(&root.join("configs/paper.toml"), OTHERS).unwrap();
     assert_eq!(paper, SimConfig::paper());

@@ -2,10 +2,11 @@
 
 use crate::small_room;
 use nalgebra::Point2;
-use sim::config::SimConfig;
+use sim::config::{FrontierGoal, SimConfig};
 use sim::env::{EndReason, Env, Start};
 use sim::explore::{self, Explorer, PathFollower};
 use sim::grid::GroundTruth;
+use sim::occupancy::OccupancyMap;
 use sim::plan::{GoalProgress, Planner, STALL_PROGRESS_M};
 
 /// An empty room of `w x h` metres inside 0.2 m walls, 0.1 m cells.
@@ -76,6 +77,67 @@ fn a_seen_room_has_no_frontier_and_an_unseen_one_does() {
 }
 
 #[test]
+fn the_gain_choice_passes_a_small_pocket_for_the_unseen_room_beyond() {
+    // A 12 x 4 m room seen up to x = 3 m (its walls all seen), but for a 0.4 m pocket 1.2 m
+    // from the robot: the nearest frontier is the pocket, the most unseen cells per metre lie
+    // past x = 3 m, 2 m away.
+    let config = SimConfig::default();
+    let truth = open_room(12.0, 4.0);
+    let mut map = OccupancyMap::new(&truth, &config.occupancy);
+    let pocket = |x: f64, y: f64| (0.8..1.2).contains(&x) && (3.0..3.4).contains(&y);
+    for iy in 0..truth.height() {
+        for ix in 0..truth.width() {
+            let c = truth.cell_center(ix, iy);
+            let index = truth.index(ix, iy);
+            if truth.is_occupied(index) {
+                map.mark_hit(index);
+            } else if c.x < 3.0 && !pocket(c.x, c.y) {
+                map.mark_miss(index);
+            }
+        }
+    }
+    map.apply_scan();
+    let mut planner = Planner::new(&truth, 0.2);
+    planner.update(&map);
+    let at = Point2::new(1.0, 2.0);
+    planner.search(&at, false);
+    let nearest = planner.nearest_frontier_sticky(None, 0.0).expect("frontiers");
+    let near = planner.center(nearest);
+    assert!(pocket(near.x, near.y + 0.2) || pocket(near.x, near.y), "nearest at {near}");
+    for offset_m in [0.1, 1.0, 10.0] {
+        let goal = planner.gain_frontier(4.0, 32, offset_m).expect("frontiers");
+        let g = planner.center(goal);
+        assert!(g.x >= 2.6, "offset {offset_m}: gain goal at {g}");
+        let d = planner.distance_m(goal).unwrap();
+        assert!(d > planner.distance_m(nearest).unwrap(), "{d}");
+    }
+    // Once the room is seen there is nothing to choose.
+    let mut seen = OccupancyMap::new(&truth, &config.occupancy);
+    for index in 0..truth.cell_count() {
+        if truth.is_occupied(index) {
+            seen.mark_hit(index);
+        } else {
+            seen.mark_miss(index);
+        }
+    }
+    seen.apply_scan();
+    planner.update(&seen);
+    planner.search(&at, false);
+    assert_eq!(planner.gain_frontier(4.0, 32, 1.0), None);
+    // The features' switch needs the features, and the offset must be positive.
+    let mut bad = SimConfig::default();
+    bad.observation.frontier_goal = FrontierGoal::Gain;
+    let error = bad.validate("run.toml").unwrap_err().to_string();
+    assert!(error.contains("observation.frontier_goal") && error.contains("needs observation.frontier"), "{error}");
+    bad.observation.frontier = true;
+    bad.observation.frontier_gain_offset_m = 0.0;
+    let error = bad.validate("run.toml").unwrap_err().to_string();
+    assert!(error.contains("observation.frontier_gain_offset_m"), "{error}");
+    bad.observation.frontier_gain_offset_m = 1.0;
+    bad.validate("run.toml").unwrap();
+}
+
+#[test]
 fn every_baseline_explores_a_small_room_without_collision() {
     let mut config = SimConfig::default();
     // The follower steers by the frontier features.
@@ -113,12 +175,15 @@ fn explorers_are_deterministic_given_the_seed() {
 
 #[test]
 fn frontier_features_lead_a_scripted_follower_through_the_room() {
-    // Steering by the three features alone (bearing and distance to the nearest frontier)
-    // explores the room: the features carry what a reactive policy needs.
+    // Steering by the three features alone (bearing and distance to the chosen frontier, either
+    // choice) explores the room: the features carry what a reactive policy needs.
     let mut config = SimConfig::default();
     config.observation.frontier = true;
     config.episode.max_steps = 400;
-    for seed in [2, 8] {
+    for (seed, goal) in
+        [(2, FrontierGoal::Nearest), (8, FrontierGoal::Nearest), (2, FrontierGoal::Gain), (8, FrontierGoal::Gain)]
+    {
+        config.observation.frontier_goal = goal;
         let mut env = Env::with_map(&config, small_room(seed));
         assert_eq!(env.observation_len(), config.laser.beams as usize + 3);
         env.reset(seed, &Start::Random).unwrap();
@@ -133,7 +198,7 @@ fn frontier_features_lead_a_scripted_follower_through_the_room() {
             let a = follower.action(&env, &target);
             env.step(a).unwrap();
         }
-        assert_eq!(env.episode().end, Some(EndReason::Explored), "room {seed}: {}", env.coverage());
+        assert_eq!(env.episode().end, Some(EndReason::Explored), "room {seed}, {goal:?}: {}", env.coverage());
     }
 }
 
