@@ -98,6 +98,11 @@ pub struct ObservationConfig {
     /// a reachable frontier (1: every step, as the `frontier-gain` explorer does). Each choice
     /// searches the whole room; a kept goal needs only the search the nearest choice makes.
     pub frontier_gain_every_steps: u32,
+    /// When the robot has not got 0.15 m from where it was for more than this many steps, the
+    /// first 0.6 m of the features' path are closed for the episode and the frontier chosen
+    /// again, as the frontier explorer closes a passage it does not fit through (steps; 0 =
+    /// never). Turning on the spot to face a frontier takes at most 8 steps at the default w_max.
+    pub frontier_close_still_steps: u32,
     /// Append the previous step's command after the other features: v / v_max and w / w_max,
     /// as commanded (clamped to the robot's limits, before the collision monitor), both 0 after
     /// a reset. A deterministic policy sees only the current scan; with its last turn it can
@@ -119,6 +124,7 @@ impl Default for ObservationConfig {
             frontier_goal: FrontierGoal::Nearest,
             frontier_gain_offset_m: 1.0,
             frontier_gain_every_steps: 1,
+            frontier_close_still_steps: 0,
             previous_action: false,
         }
     }
@@ -667,6 +673,7 @@ impl SimConfig {
         }
         c.range_open_low("observation.frontier_gain_offset_m", ob.frontier_gain_offset_m, 0.0, 100.0);
         c.range_u32("observation.frontier_gain_every_steps", ob.frontier_gain_every_steps, 1, 1000);
+        c.range_u32("observation.frontier_close_still_steps", ob.frontier_close_still_steps, 0, 1_000_000);
         if ob.frontier_goal == FrontierGoal::Gain && !ob.frontier {
             c.fail("observation.frontier_goal", "\"gain\" needs observation.frontier = true".into());
         }

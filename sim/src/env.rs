@@ -216,6 +216,10 @@ struct FrontierFeatures {
     target: Option<Point2<f64>>,
     /// Steps since the gain choice last chose (`observation.frontier_gain_every_steps`).
     since_choice: u32,
+    /// Where the robot last was 0.15 m or more from, and the steps since
+    /// (`observation.frontier_close_still_steps`); `None` after a reset.
+    anchor: Option<Point2<f64>>,
+    still: u32,
     /// Whether `planner` holds the map as of the last scan, so the next scan's cells suffice
     /// to update it (`Planner::update_cells`); cleared by `reset`.
     synced: bool,
@@ -243,6 +247,8 @@ impl Env {
                 progress: GoalProgress::default(),
                 progress_m: 0.0,
                 since_choice: 0,
+                anchor: None,
+                still: 0,
                 target: None,
                 synced: false,
             })
@@ -308,6 +314,9 @@ impl Env {
             f.progress.reset();
             f.progress_m = 0.0;
             f.since_choice = 0;
+            f.anchor = None;
+            f.still = 0;
+            f.path.clear();
             f.synced = false;
         }
         self.scan();
@@ -432,6 +441,23 @@ impl Env {
         f.progress_m = 0.0;
         // Bounded: each round drops a frontier or ends the loop.
         f.since_choice = f.since_choice.saturating_add(1);
+        if o.frontier_close_still_steps > 0 {
+            // The frontier explorer's rule: a robot that has not got 0.15 m from where it was
+            // in this many steps does not fit along its path; close the path's first 0.6 m
+            // (last step's path, from where the robot still is) and choose again around it.
+            match f.anchor {
+                Some(a) if (at - a).norm() <= 0.15 => f.still += 1,
+                _ => {
+                    f.anchor = Some(at);
+                    f.still = 0;
+                }
+            }
+            if f.still > o.frontier_close_still_steps {
+                f.planner.close_path_ahead(&f.path, 0.6);
+                f.goal = None;
+                f.still = 0;
+            }
+        }
         for _ in 0..4 {
             let gain = o.frontier_goal == FrontierGoal::Gain;
             // The gain choice's goal, kept for `frontier_gain_every_steps` while a frontier.
@@ -465,13 +491,22 @@ impl Env {
                 f.goal = None;
                 break;
             };
-            if f.goal == Some(goal) {
+            // A cluster's goal is its cell nearest the robot, so it moves as the robot does: the
+            // gain choice keeps counting the steps and the stall of a goal chosen again within
+            // GAIN_SAME_GOAL_CELLS of the last one (else a robot stuck beside its frontier
+            // would never drop it).
+            let same = f.goal.is_some_and(|g| {
+                g == goal
+                    || (o.frontier_goal == FrontierGoal::Gain
+                        && f.planner.chebyshev_cells(g, goal) <= crate::explore::GAIN_SAME_GOAL_CELLS)
+            });
+            if same {
                 f.steps_at_goal += 1;
             } else {
-                f.goal = Some(goal);
                 f.steps_at_goal = 0;
                 f.progress.reset();
             }
+            f.goal = Some(goal);
             let distance_m = f.planner.distance_m(goal).unwrap_or(f64::INFINITY);
             let stalled_steps = f.progress.observe(distance_m);
             let arrived = distance_m <= f.planner.cell_m() && f.steps_at_goal >= o.frontier_patience_steps;

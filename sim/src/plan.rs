@@ -355,6 +355,11 @@ impl Planner {
     pub fn is_traversable(&self, cell: usize) -> bool {
         self.traversable[cell]
     }
+    /// Chebyshev distance between two cells, cells.
+    pub fn chebyshev_cells(&self, a: usize, b: usize) -> usize {
+        let (ax, ay, bx, by) = (a % self.width, a / self.width, b % self.width, b / self.width);
+        ax.abs_diff(bx).max(ay.abs_diff(by))
+    }
     /// Whether `cell` holds an occupied map cell.
     pub fn is_occupied(&self, cell: usize) -> bool {
         self.occupied[cell]

@@ -48,6 +48,7 @@ fn the_shipped_configs_parse() {
     expected.observation.previous_action = true;
     expected.observation.frontier_goal = sim::config::FrontierGoal::Gain;
     expected.observation.frontier_gain_every_steps = 4;
+    expected.observation.frontier_close_still_steps = 8;
     assert_eq!(default, expected);
     let paper = SimConfig::from_file(&root.join("configs/paper.toml"), OTHERS).unwrap();
     assert_eq!(paper, SimConfig::paper());

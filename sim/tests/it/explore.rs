@@ -138,6 +138,58 @@ fn the_gain_choice_passes_a_small_pocket_for_the_unseen_room_beyond() {
 }
 
 #[test]
+fn a_robot_that_stays_put_has_the_path_ahead_closed_and_the_features_point_elsewhere() {
+    // Driven by the features for 20 steps, then standing still for 12 (commanded nothing): with
+    // the rule off the features do not change (no stall or arrival rule either); with
+    // frontier_close_still_steps 8 the path's first 0.6 m are closed by the 9th still step
+    // (sooner if the robot was turning on the spot before) and the features describe another
+    // path.
+    let mut config = SimConfig::default();
+    config.observation.frontier = true;
+    config.observation.frontier_goal = FrontierGoal::Gain;
+    config.observation.frontier_gain_every_steps = 4;
+    // Not a bump, nor an arrival at a frontier the robot stands on: the rule under test is the
+    // only one a still robot meets.
+    config.episode.bump_identical_poses = 100;
+    config.observation.frontier_patience_steps = 1000;
+    let follower = PathFollower::default();
+    let mut checked = 0;
+    for seed in 1..=12 {
+        let still = |close: u32| {
+            let mut c = config.clone();
+            c.observation.frontier_close_still_steps = close;
+            let mut env = Env::with_map(&c, small_room(seed));
+            env.reset(seed, &Start::Random).unwrap();
+            for _ in 0..20 {
+                let f = env.frontier_observation().unwrap();
+                let bearing = (f[0] as f64).atan2(f[1] as f64) + env.pose().rotation.angle();
+                let target =
+                    Point2::from(env.pose().translation.vector) + nalgebra::Vector2::new(bearing.cos(), bearing.sin());
+                let a = follower.action(&env, &target);
+                env.step(a).unwrap();
+            }
+            let mut seen = vec![env.frontier_observation().unwrap().to_vec()];
+            for _ in 0..12 {
+                if env.episode().end.is_some() {
+                    return None;
+                }
+                env.step([0.0, 0.0]).unwrap();
+                seen.push(env.frontier_observation().unwrap().to_vec());
+            }
+            Some(seen)
+        };
+        let (Some(off), Some(on)) = (still(0), still(8)) else { continue };
+        assert!(off.windows(2).all(|w| w[0] == w[1]), "room {seed}: {off:?}");
+        // A path of 1 m or more has cells to close (a frontier under the robot has none).
+        if on[0][2] as f64 * config.observation.distance_scale_m >= 1.0 {
+            assert_ne!(on[12], on[0], "room {seed}: the path was not closed");
+            checked += 1;
+        }
+    }
+    assert!(checked >= 2, "only {checked} rooms had a path to close");
+}
+
+#[test]
 fn every_baseline_explores_a_small_room_without_collision() {
     let mut config = SimConfig::default();
     // The follower steers by the frontier features.
