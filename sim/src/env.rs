@@ -439,7 +439,6 @@ impl Env {
         f.target = None;
         let mut before = f.goal.and_then(|g| f.planner.distance_m(g));
         f.progress_m = 0.0;
-        // Bounded: each round drops a frontier or ends the loop.
         f.since_choice = f.since_choice.saturating_add(1);
         if o.frontier_close_still_steps > 0 {
             // The frontier explorer's rule: a robot that has not got 0.15 m from where it was
@@ -458,6 +457,7 @@ impl Env {
                 f.still = 0;
             }
         }
+        // Bounded: each round drops a frontier or ends the loop.
         for _ in 0..4 {
             let gain = o.frontier_goal == FrontierGoal::Gain;
             // The gain choice's goal, kept for `frontier_gain_every_steps` while a frontier.

@@ -274,8 +274,8 @@ pub const GAIN_OFFSET_M: f64 = 1.0;
 /// Rays of the gain choice's visibility scan from each frontier goal.
 pub const GAIN_RAYS: usize = 32;
 
-/// A gain choice within this many planning cells (Chebyshev) of the last goal is the same goal
-/// for the stall and arrival rules.
+/// In the frontier features, a gain choice within this many planning cells (Chebyshev) of the
+/// last goal is the same goal for the stall and arrival rules.
 pub const GAIN_SAME_GOAL_CELLS: usize = 2;
 
 /// How the frontier explorer picks among frontier clusters.
