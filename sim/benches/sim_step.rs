@@ -161,7 +161,6 @@ fn main() {
     // scan per frontier cluster every step).
     let mut gain = trained.clone();
     gain.observation.frontier_goal = sim::config::FrontierGoal::Gain;
-    gain.observation.frontier = true;
     let mut gain_every_4 = gain.clone();
     gain_every_4.observation.frontier_gain_every_steps = 4;
     let mut nearest = trained.clone();

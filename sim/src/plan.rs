@@ -124,14 +124,15 @@ pub struct Planner {
     visited: Vec<u32>,
     buckets: [Vec<u32>; BUCKETS],
     start: usize,
-    /// Scratch of [`Planner::gain_frontier`], kept so a warm step allocates nothing.
-    gain: GainScratch,
+    /// Scratch of the cluster walk and the gain choice, kept so a warm step allocates nothing.
+    scratch: ClusterScratch,
 }
 
-/// [`Planner::gain_frontier`]'s reused buffers: cluster marks (a cell is marked when it holds
-/// the current epoch), the flood's stack and the visibility scan's rays as coarse-cell offsets.
+/// Reused buffers of [`Planner::for_each_cluster`] (cluster marks: a cell is marked when it
+/// holds the current epoch; the flood's stack) and of [`Planner::gain_frontier`] (the visibility
+/// scan's rays as coarse-cell offsets).
 #[derive(Debug, Clone, Default)]
-struct GainScratch {
+struct ClusterScratch {
     mark: Vec<u32>,
     epoch: u32,
     stack: Vec<u32>,
@@ -173,7 +174,7 @@ impl Planner {
             visited: Vec::with_capacity(n),
             buckets: Default::default(),
             start: 0,
-            gain: GainScratch::default(),
+            scratch: ClusterScratch::default(),
         }
     }
 
@@ -590,58 +591,22 @@ impl Planner {
     }
 
     /// Frontier clusters of the region the last full search reached (8-connected frontier
-    /// cells), each with its closest reachable cell.
-    pub fn frontiers(&self) -> Vec<Frontier> {
-        let n = self.len();
-        let mut label = vec![u32::MAX; n];
+    /// cells), each with its goal (see [`Planner::for_each_cluster`]).
+    pub fn frontiers(&mut self) -> Vec<Frontier> {
         let mut out = Vec::new();
-        let mut stack = Vec::new();
-        for seed in 0..n {
-            if label[seed] != u32::MAX || self.dist[seed] == UNREACHED || !self.is_frontier(seed) {
-                continue;
-            }
-            let id = out.len() as u32;
-            label[seed] = id;
-            stack.push(seed);
-            let (mut size, mut goal) = (0u32, seed);
-            while let Some(c) = stack.pop() {
-                size += 1;
-                if self.dist[c] < self.dist[goal] {
-                    goal = c;
-                }
-                let (x, y) = ((c % self.width) as i64, (c / self.width) as i64);
-                for dy in -1..=1 {
-                    for dx in -1..=1 {
-                        let (nx, ny) = (x + dx, y + dy);
-                        if nx < 0 || ny < 0 || nx >= self.width as i64 || ny >= self.height as i64 {
-                            continue;
-                        }
-                        let m = (ny * self.width as i64 + nx) as usize;
-                        if label[m] == u32::MAX && self.dist[m] != UNREACHED && self.is_frontier(m) {
-                            label[m] = id;
-                            stack.push(m);
-                        }
-                    }
-                }
-            }
-            out.push(Frontier { goal, distance_m: self.distance_m(goal).unwrap_or(f64::INFINITY), size });
-        }
+        self.for_each_cluster(|p, _, goal, size| {
+            out.push(Frontier { goal, distance_m: p.distance_m(goal).unwrap_or(f64::INFINITY), size })
+        });
         out
     }
 
-    /// After a full [`Planner::search`]: the frontier cluster with the most unobserved cells
-    /// in view of its goal per metre of path (Gonzalez-Banos and Latombe 2002's cost-utility
-    /// choice): the goal (its reached cell nearest the start, the lowest index of equals) of the
-    /// cluster (8-connected reached frontier cells) maximising
-    /// (`gain` + 1) / (path length + `offset_m`), the nearer of equals; `None` with no reached
-    /// frontier. `gain` counts the unobserved map cells a 360-degree scan of `rays` rays from
-    /// the goal cell's centre reaches within `range_m` (as [`Planner::visible_unknown`] from
-    /// that point, the rays' cells taken as offsets from the cell). The offset keeps a frontier
-    /// next to the robot from winning on its distance alone. One scan per cluster; no heap
-    /// allocation once the buffers have grown.
-    pub fn gain_frontier(&mut self, range_m: f64, rays: usize, offset_m: f64) -> Option<usize> {
-        self.prepare_rays(range_m, rays);
-        let mut g = std::mem::take(&mut self.gain);
+    /// Walks the frontier clusters the last search reached (8-connected reached frontier
+    /// cells), each once, in the order of their lowest cell, and calls
+    /// `visit(planner, scratch, goal, size)` with the cluster's goal (its cell nearest the
+    /// start, the lowest index of equals) and its cell count. Bounded: every reached frontier
+    /// cell is marked once. No heap allocation once the scratch has grown.
+    fn for_each_cluster(&mut self, mut visit: impl FnMut(&Self, &ClusterScratch, usize, u32)) {
+        let mut g = std::mem::take(&mut self.scratch);
         if g.mark.len() != self.len() {
             g.mark = vec![0; self.len()];
             g.epoch = 0;
@@ -652,19 +617,17 @@ impl Planner {
             g.epoch = 1;
         }
         let (w, h) = (self.width as i64, self.height as i64);
-        let mut best: Option<(f64, usize)> = None;
-        // Bounded: every reached frontier cell is marked once.
-        for k in 0..self.visited.len() {
-            let seed = self.visited[k] as usize;
-            if g.mark[seed] == g.epoch || !self.is_frontier(seed) {
+        for seed in 0..self.len() {
+            if g.mark[seed] == g.epoch || self.dist[seed] == UNREACHED || !self.is_frontier(seed) {
                 continue;
             }
             g.mark[seed] = g.epoch;
             g.stack.clear();
             g.stack.push(seed as u32);
-            let mut goal = seed;
+            let (mut goal, mut size) = (seed, 0u32);
             while let Some(c) = g.stack.pop() {
                 let c = c as usize;
+                size += 1;
                 if (self.dist[c], c) < (self.dist[goal], goal) {
                     goal = c;
                 }
@@ -683,14 +646,30 @@ impl Planner {
                     }
                 }
             }
-            let gain = self.scan_unknown(goal, &g) as f64 + 1.0;
-            let distance_m = self.distance_m(goal).unwrap_or(f64::INFINITY);
-            let value = gain / (distance_m + offset_m);
+            visit(self, &g, goal, size);
+        }
+        self.scratch = g;
+    }
+
+    /// After a full [`Planner::search`]: the frontier cluster with the most unobserved cells
+    /// in view of its goal per metre of path (Gonzalez-Banos and Latombe 2002's cost-utility
+    /// choice): the goal ([`Planner::for_each_cluster`]) of the cluster maximising (`gain` + 1)
+    /// / (path length + `offset_m`), the first walked of equals; `None` with no reached
+    /// frontier. `gain` counts the unobserved map cells a 360-degree scan of `rays` rays from
+    /// the goal cell's centre reaches within `range_m` (as [`Planner::visible_unknown`] from
+    /// that point, the rays' cells taken as offsets from the cell). The offset keeps a frontier
+    /// next to the robot from winning on its distance alone. One scan per cluster; no heap
+    /// allocation once the buffers have grown.
+    pub fn gain_frontier(&mut self, range_m: f64, rays: usize, offset_m: f64) -> Option<usize> {
+        self.prepare_rays(range_m, rays);
+        let mut best: Option<(f64, usize)> = None;
+        self.for_each_cluster(|p, g, goal, _| {
+            let gain = p.scan_unknown(goal, g) as f64 + 1.0;
+            let value = gain / (p.distance_m(goal).unwrap_or(f64::INFINITY) + offset_m);
             if best.is_none_or(|(b, _)| value > b) {
                 best = Some((value, goal));
             }
-        }
-        self.gain = g;
+        });
         best.map(|(_, goal)| goal)
     }
 
@@ -698,10 +677,10 @@ impl Planner {
     /// cells [`Planner::visible_unknown`]'s half-cell steps cross from a cell's centre.
     fn prepare_rays(&mut self, range_m: f64, rays: usize) {
         let key = (range_m.to_bits(), rays);
-        if self.gain.key == Some(key) {
+        if self.scratch.key == Some(key) {
             return;
         }
-        let g = &mut self.gain;
+        let g = &mut self.scratch;
         g.key = Some(key);
         g.ray_cells.clear();
         g.ray_ends.clear();
@@ -725,7 +704,7 @@ impl Planner {
 
     /// Unobserved map cells along the prepared rays from `cell` (a ray stops at an occupied
     /// cell or the grid's edge).
-    fn scan_unknown(&self, cell: usize, g: &GainScratch) -> u32 {
+    fn scan_unknown(&self, cell: usize, g: &ClusterScratch) -> u32 {
         let (x, y) = ((cell % self.width) as i32, (cell / self.width) as i32);
         let (w, h) = (self.width as i32, self.height as i32);
         let mut total = 0;
@@ -959,7 +938,12 @@ mod tests {
                     }
                     goals.push(goal);
                 }
-                assert_eq!(goals.len(), planner.frontiers().len(), "seed {seed} step {step}");
+                // The walk that frontiers() and the gain choice share finds the same clusters.
+                let mut walked: Vec<usize> = planner.frontiers().iter().map(|f| f.goal).collect();
+                walked.sort_unstable();
+                let mut sorted = goals.clone();
+                sorted.sort_unstable();
+                assert_eq!(walked, sorted, "seed {seed} step {step}");
                 let best = goals.iter().map(|&g| value(&planner, g)).fold(f64::MIN, f64::max);
                 let Some(goal) = planner.gain_frontier(4.0, 32, 1.0) else {
                     assert!(goals.is_empty(), "seed {seed} step {step}");
@@ -972,8 +956,10 @@ mod tests {
                     value(&planner, goal)
                 );
                 for &g in &goals {
-                    let (a, b) =
-                        (planner.scan_unknown(g, &planner.gain), planner.visible_unknown(&planner.center(g), 4.0, 32));
+                    let (a, b) = (
+                        planner.scan_unknown(g, &planner.scratch),
+                        planner.visible_unknown(&planner.center(g), 4.0, 32),
+                    );
                     assert!(a.abs_diff(b) as f64 <= 0.05 * b as f64 + 8.0, "seed {seed} step {step}: {a} vs {b}");
                 }
                 chosen += 1;
