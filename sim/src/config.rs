@@ -8,10 +8,21 @@
 //! still rejected.
 
 use serde::{Deserialize, Serialize};
-use std::fmt;
 
 /// Names of the top-level sections the simulator reads.
 pub const SIM_SECTIONS: &[&str] = &["world", "robot", "laser", "occupancy", "reward", "episode", "observation"];
+
+/// Fields that were options once and have been removed (dotted names): a config that still
+/// sets one is rejected with an error that names it, rather than as an unknown field.
+pub const REMOVED_FIELDS: &[&str] = &[
+    "robot.residual_follower",
+    "robot.residual_scale",
+    "robot.turn_slows",
+    "reward.range_term",
+    "reward.heading_penalty",
+    "reward.clearance_from",
+    "observation.frontier_sectors",
+];
 
 /// Observation entries added by `observation.frontier`.
 pub const FRONTIER_FEATURES: usize = 3;
@@ -80,12 +91,6 @@ pub struct ObservationConfig {
     /// A dropped frontier takes the planning cells within this many cells of it (Chebyshev)
     /// with it: 1 drops a 3 x 3 block, 2 a 5 x 5 block as the frontier explorer does.
     pub frontier_drop_radius_cells: u32,
-    /// With `frontier`: this many more features after the three, one per equal sector around
-    /// the robot (the first centred on its heading, then counter-clockwise): 1 - d /
-    /// `distance_scale_m` for the nearest frontier of the robot's map in the sector, d its path
-    /// length, 0 for none (0 sectors = off). The three features point at one frontier; these
-    /// say where the others are, the laser's blind sector included.
-    pub frontier_sectors: u32,
     /// Which frontier the three features (and `reward.frontier_progress`) point at: `nearest`,
     /// the one with the shortest path, kept while no other is 1 m nearer (the nearest-frontier
     /// explorer's choice), or `gain`, the cluster with the most unobserved cells in laser range
@@ -120,7 +125,6 @@ impl Default for ObservationConfig {
             frontier_patience_steps: 3,
             frontier_stall_steps: 0,
             frontier_drop_radius_cells: 1,
-            frontier_sectors: 0,
             frontier_goal: FrontierGoal::Nearest,
             frontier_gain_offset_m: 1.0,
             frontier_gain_every_steps: 1,
@@ -202,20 +206,6 @@ pub struct RobotConfig {
     /// (halving, down to v_min) until the arc it would drive keeps this far beyond its radius
     /// from every point the latest scan hit, as a mobile base's collision monitor does. Metres.
     pub safety_margin_m: f64,
-    /// Beyond the paper (off): the policy's command is a correction added to the path
-    /// follower's command towards the frontier features' path point (residual policy
-    /// learning; the sum is clamped to the bounds above). The policy then outputs v in
-    /// [-(v_max - v_min), v_max - v_min] and w in [-w_max, w_max], zero meaning "as the follower
-    /// drives" (see [`SimConfig::policy_bounds`]), both scaled by `residual_scale`. Needs
-    /// `observation.frontier`.
-    pub residual_follower: bool,
-    /// With `residual_follower`: the correction's range as a share of the robot's (0..1]; below
-    /// 1 the follower's command can be bent but not cancelled.
-    pub residual_scale: f64,
-    /// Beyond the paper (0 = off): the share of the commanded v given up at the full turn rate,
-    /// v x (1 - c |w| / w_max), so that a saturated turn command turns on the spot. The
-    /// policy's action interface: eval runs the baselines without it.
-    pub turn_slows: f64,
 }
 
 /// `[laser]`: the Hokuyo URG-04LX-UG01 model.
@@ -246,28 +236,6 @@ pub struct OccupancyConfig {
     pub p_max: f64,
 }
 
-/// Which beam statistic is `s_t` in paper Eq. 9.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "lowercase")]
-pub enum RangeTerm {
-    /// The shortest beam range this step (the paper's choice).
-    Min,
-    /// The mean beam range this step.
-    Mean,
-}
-
-/// What the clearance penalty (`reward.clearance_m`) measures.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "lowercase")]
-pub enum ClearanceFrom {
-    /// The shortest laser beam: it changes as the robot turns (a wall in the blind sector is
-    /// not seen, so turning away from it lowers the penalty).
-    Scan,
-    /// The distance from the robot's centre to the nearest occupied cell of the ground truth:
-    /// the same whichever way the robot faces.
-    Map,
-}
-
 /// `[reward]`: r_t = k v_t + q w_t^2 + d s_t + f E_t (paper Eq. 9).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -276,12 +244,10 @@ pub struct RewardConfig {
     pub k_linear: f64,
     /// q: weight of the squared angular velocity w_t^2 (rad^2/s^2).
     pub q_angular: f64,
-    /// d: weight of the range term s_t (metres), per metre.
+    /// d: weight of the range term s_t, the shortest beam range this step (metres), per metre.
     pub d_range: f64,
     /// f: weight of the explored segment E_t (probability mass, in cells).
     pub f_explored: f64,
-    /// Which beam statistic s_t is: `"min"` (paper) or `"mean"`.
-    pub range_term: RangeTerm,
     /// Reward of the step on which the robot is found bumped (the episode ends), unitless.
     pub collision_penalty: f64,
     /// Extra reward on the step that reaches `episode.explored_coverage` (paper: 0).
@@ -292,9 +258,6 @@ pub struct RewardConfig {
     pub clearance_m: f64,
     /// Penalty at zero clearance, falling linearly to 0 at `clearance_m` (paper: 0).
     pub clearance_penalty: f64,
-    /// What the clearance is: `"scan"` (the shortest beam) or `"map"` (distance to the nearest
-    /// obstacle, whatever the heading).
-    pub clearance_from: ClearanceFrom,
     /// Reward per full-speed period of progress along the path to the frontier the features
     /// pointed at in the previous step (needs `observation.frontier`; paper: 0).
     pub frontier_progress: f64,
@@ -302,12 +265,6 @@ pub struct RewardConfig {
     /// (v / v_max) x (|w| / w_max): a turn made on the spot costs no metres, the same turn made
     /// driving costs the arc (paper: 0).
     pub arc_penalty: f64,
-    /// Penalty per period of driving at full v away from the path: scaled by (v / v_max) x
-    /// (1 - cos b), b the bearing to the path point the frontier features showed when the step
-    /// began (needs `observation.frontier`; paper: 0). Driving along the path costs nothing;
-    /// driving at 90 degrees to it, the full penalty: turning to face the path first saves the
-    /// metres the oblique approach drives.
-    pub heading_penalty: f64,
 }
 
 /// Where an episode starts.
@@ -357,24 +314,6 @@ impl Default for ProceduralConfig {
     }
 }
 
-impl RobotConfig {
-    /// Turns off the settings that are the learned policy's action interface
-    /// (`residual_follower`, `turn_slows`), for a controller that drives by its own commands
-    /// (eval's baselines). Returns the fields it turned off.
-    pub fn without_policy_interface(&mut self) -> Vec<&'static str> {
-        let mut off = Vec::new();
-        if self.residual_follower {
-            self.residual_follower = false;
-            off.push("robot.residual_follower");
-        }
-        if self.turn_slows > 0.0 {
-            self.turn_slows = 0.0;
-            off.push("robot.turn_slows");
-        }
-        off
-    }
-}
-
 impl Default for RobotConfig {
     fn default() -> Self {
         Self {
@@ -385,9 +324,6 @@ impl Default for RobotConfig {
             step_s: 1.0,
             substep_s: 0.05,
             safety_margin_m: 0.0,
-            residual_follower: false,
-            residual_scale: 1.0,
-            turn_slows: 0.0,
         }
     }
 }
@@ -411,16 +347,13 @@ impl Default for RewardConfig {
             q_angular: -1.25,
             d_range: 0.07,
             f_explored: 0.0013,
-            range_term: RangeTerm::Min,
             collision_penalty: -10.0,
             explored_bonus: 0.0,
             step_cost: 0.0,
             clearance_m: 0.0,
             clearance_penalty: 0.0,
-            clearance_from: ClearanceFrom::Scan,
             frontier_progress: 0.0,
             arc_penalty: 0.0,
-            heading_penalty: 0.0,
         }
     }
 }
@@ -498,6 +431,12 @@ impl SimConfig {
                 return Err(error(key, format!("unknown section, expected one of: {}", known.join(", "))));
             }
         }
+        for removed in REMOVED_FIELDS {
+            let (section, field) = removed.split_once('.').expect("a dotted name");
+            if table.get(section).and_then(toml::Value::as_table).is_some_and(|t| t.contains_key(field)) {
+                return Err(error(removed, "this option was removed; delete it from the config".into()));
+            }
+        }
         let mut config = SimConfig::default();
         for (key, value) in table.iter_mut() {
             let value = std::mem::replace(value, toml::Value::Boolean(false));
@@ -517,43 +456,31 @@ impl SimConfig {
         Ok(config)
     }
 
-    /// Length of the observation vector: the beams, plus 3 + `frontier_sectors` with
-    /// `observation.frontier`, plus 2 with `observation.previous_action`.
+    /// Length of the observation vector: the beams, plus 3 with `observation.frontier`, plus 2
+    /// with `observation.previous_action`.
     pub fn observation_dim(&self) -> usize {
         let o = &self.observation;
         self.laser.beams as usize
-            + if o.frontier { FRONTIER_FEATURES + o.frontier_sectors as usize } else { 0 }
+            + if o.frontier { FRONTIER_FEATURES } else { 0 }
             + if o.previous_action { PREVIOUS_ACTION_FEATURES } else { 0 }
     }
 
-    /// The command bounds the policy outputs, `(v_min, v_max, w_max)`: the robot's, or with
-    /// `robot.residual_follower` the correction's (v within +-s (v_max - v_min), w within
-    /// +-s w_max, s = `robot.residual_scale`). The agent's bounds must equal these.
+    /// The command bounds the policy outputs, `(v_min, v_max, w_max)`: the robot's. The agent's
+    /// bounds must equal these.
     pub fn policy_bounds(&self) -> (f64, f64, f64) {
         let r = &self.robot;
-        if r.residual_follower {
-            let span = r.residual_scale * (r.v_max_mps - r.v_min_mps);
-            (-span, span, r.residual_scale * r.w_max_radps)
-        } else {
-            (r.v_min_mps, r.v_max_mps, r.w_max_radps)
-        }
+        (r.v_min_mps, r.v_max_mps, r.w_max_radps)
     }
 
-    /// The agent's action-bound fields with the value each must have and where it comes from
-    /// ([`SimConfig::policy_bounds`]), for the processes' start-up checks.
+    /// The agent's action-bound fields with the value each must have and the robot field it
+    /// comes from ([`SimConfig::policy_bounds`]), for the processes' start-up checks.
     pub fn policy_bound_rules(&self) -> [(&'static str, f64, String); 3] {
         let (v_min, v_max, w_max) = self.policy_bounds();
-        let (lo, hi, w) = if self.robot.residual_follower {
-            let (s, bound) = ("robot.residual_scale", "robot.residual_follower's correction bound,");
-            (
-                format!("{bound} -{s} x (robot.v_max_mps - robot.v_min_mps)"),
-                format!("{bound} {s} x (robot.v_max_mps - robot.v_min_mps)"),
-                format!("{bound} {s} x robot.w_max_radps"),
-            )
-        } else {
-            ("robot.v_min_mps".to_string(), "robot.v_max_mps".to_string(), "robot.w_max_radps".to_string())
-        };
-        [("agent.v_min_m_per_s", v_min, lo), ("agent.v_max_m_per_s", v_max, hi), ("agent.w_max_rad_per_s", w_max, w)]
+        [
+            ("agent.v_min_m_per_s", v_min, "robot.v_min_mps".to_string()),
+            ("agent.v_max_m_per_s", v_max, "robot.v_max_mps".to_string()),
+            ("agent.w_max_rad_per_s", w_max, "robot.w_max_radps".to_string()),
+        ]
     }
 
     /// Reads and parses a TOML file (see [`SimConfig::from_toml_str`]).
@@ -648,17 +575,8 @@ impl SimConfig {
         c.range("reward.clearance_penalty", rw.clearance_penalty, 0.0, 1.0e6);
         c.range("reward.frontier_progress", rw.frontier_progress, 0.0, 1.0e6);
         c.range("reward.arc_penalty", rw.arc_penalty, 0.0, 1.0e6);
-        c.range("reward.heading_penalty", rw.heading_penalty, 0.0, 1.0e6);
         if rw.frontier_progress > 0.0 && !self.observation.frontier {
             c.fail("reward.frontier_progress", "needs observation.frontier = true".into());
-        }
-        if rw.heading_penalty > 0.0 && !self.observation.frontier {
-            c.fail("reward.heading_penalty", "needs observation.frontier = true".into());
-        }
-        c.range_open_low("robot.residual_scale", r.residual_scale, 0.0, 1.0);
-        c.range("robot.turn_slows", r.turn_slows, 0.0, 1.0);
-        if r.residual_follower && !self.observation.frontier {
-            c.fail("robot.residual_follower", "needs observation.frontier = true (the follower steers by it)".into());
         }
         let ob = &self.observation;
         c.range("observation.planning_cell_m", ob.planning_cell_m, w.resolution_m, 2.0);
@@ -667,10 +585,6 @@ impl SimConfig {
         c.range_u32("observation.frontier_patience_steps", ob.frontier_patience_steps, 1, 1_000_000);
         c.range_u32("observation.frontier_stall_steps", ob.frontier_stall_steps, 0, 1_000_000);
         c.range_u32("observation.frontier_drop_radius_cells", ob.frontier_drop_radius_cells, 0, 10);
-        c.range_u32("observation.frontier_sectors", ob.frontier_sectors, 0, 64);
-        if ob.frontier_sectors > 0 && !ob.frontier {
-            c.fail("observation.frontier_sectors", "needs observation.frontier = true".into());
-        }
         c.range_open_low("observation.frontier_gain_offset_m", ob.frontier_gain_offset_m, 0.0, 100.0);
         c.range_u32("observation.frontier_gain_every_steps", ob.frontier_gain_every_steps, 1, 1000);
         c.range_u32("observation.frontier_close_still_steps", ob.frontier_close_still_steps, 0, 1_000_000);
@@ -718,14 +632,5 @@ impl SimConfig {
             Some(error) => Err(error),
             None => Ok(()),
         }
-    }
-}
-
-impl fmt::Display for RangeTerm {
-    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        f.write_str(match self {
-            RangeTerm::Min => "min",
-            RangeTerm::Mean => "mean",
-        })
     }
 }

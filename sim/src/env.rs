@@ -6,9 +6,7 @@
 //! `bump_identical_poses` identical poses, explored at `explored_coverage`, truncated at
 //! `max_steps`). No I/O, no allocation per step, deterministic given the reset seed.
 
-use crate::config::{
-    ClearanceFrom, FrontierGoal, RangeTerm, SimConfig, StartConfig, FRONTIER_FEATURES, PREVIOUS_ACTION_FEATURES,
-};
+use crate::config::{FrontierGoal, SimConfig, StartConfig, FRONTIER_FEATURES, PREVIOUS_ACTION_FEATURES};
 use crate::grid::{GridError, GroundTruth};
 use crate::laser::{cast, BeamLayout};
 use crate::occupancy::OccupancyMap;
@@ -423,8 +421,7 @@ impl Env {
         }
     }
 
-    /// Writes the three frontier features and the frontier sectors after the ranges (see
-    /// `ObservationConfig`).
+    /// Writes the three frontier features after the ranges (see `ObservationConfig`).
     fn frontier_features(&mut self) {
         let Some(f) = self.frontier.as_deref_mut() else { return };
         let o = &self.config.observation;
@@ -463,7 +460,7 @@ impl Env {
             // The gain choice's goal, kept for `frontier_gain_every_steps` while a frontier.
             let keep =
                 f.goal.filter(|&g| gain && f.since_choice < o.frontier_gain_every_steps && f.planner.is_frontier(g));
-            if o.frontier_sectors > 0 || (gain && keep.is_none()) {
+            if gain && keep.is_none() {
                 f.planner.search(&at, false);
             } else {
                 // As far as the sticky choice and the previous goal's distance need.
@@ -524,12 +521,6 @@ impl Env {
         }
         let beams = self.layout.beams();
         self.observation[beams..beams + FRONTIER_FEATURES].copy_from_slice(&features);
-        let sectors = o.frontier_sectors as usize;
-        if sectors > 0 {
-            let first = beams + FRONTIER_FEATURES;
-            let out = &mut self.observation[first..first + sectors];
-            f.planner.frontier_sectors(&at, self.pose.rotation.angle(), o.distance_scale_m, out);
-        }
     }
 
     /// Applies `action = [v_mps, w_radps]` (clamped to the robot's bounds) for one control period.
@@ -543,32 +534,12 @@ impl Env {
         if !(action[0].is_finite() && action[1].is_finite()) {
             return Err(StepError::NonFiniteAction(action[0], action[1]));
         }
-        let (mut v, mut w) = (action[0] as f64, action[1] as f64);
-        if self.config.robot.residual_follower {
-            // With no frontier to go to the correction is the whole command.
-            if let Some([base_v, base_w]) = self.follower_command() {
-                v += base_v;
-                w += base_w;
-            }
-        }
+        let (v, w) = (action[0] as f64, action[1] as f64);
         let robot = &self.config.robot;
         let v = v.clamp(robot.v_min_mps, robot.v_max_mps);
         let w = w.clamp(-robot.w_max_radps, robot.w_max_radps);
-        // robot.turn_slows: a saturated turn command turns on the spot.
-        let v = if robot.turn_slows > 0.0 {
-            (v * (1.0 - robot.turn_slows * (w / robot.w_max_radps.max(1e-9)).abs())).max(robot.v_min_mps)
-        } else {
-            v
-        };
         self.set_previous_action(v, w);
         let v = if self.config.robot.safety_margin_m > 0.0 { self.safe_speed(v, w) } else { v };
-        // With a heading penalty: cos of the bearing to the path point the policy saw (1 without
-        // a frontier).
-        let heading_cos = if self.config.reward.heading_penalty > 0.0 {
-            self.frontier_observation().map_or(1.0, |f| f[1] as f64)
-        } else {
-            1.0
-        };
         let robot = &self.config.robot;
         let before = self.pose;
         let motion = drive(&mut self.pose, v, w, robot.step_s, self.substeps, &self.world.truth, &self.world.collision);
@@ -578,10 +549,6 @@ impl Env {
         let coverage = self.coverage();
 
         let shortest_range_m = self.ranges_m.iter().copied().fold(f64::INFINITY, f64::min);
-        let range_term = match self.config.reward.range_term {
-            RangeTerm::Min => shortest_range_m,
-            RangeTerm::Mean => self.ranges_m.iter().sum::<f64>() / self.ranges_m.len() as f64,
-        };
         let episode_rules = &self.config.episode;
         let bumped = self.same_pose_run >= episode_rules.bump_identical_poses;
         let explored_now = !bumped && coverage >= episode_rules.explored_coverage;
@@ -590,7 +557,7 @@ impl Env {
         let mut reward = if bumped {
             r.collision_penalty
         } else {
-            r.k_linear * v + r.q_angular * w * w + r.d_range * range_term + r.f_explored * explored
+            r.k_linear * v + r.q_angular * w * w + r.d_range * shortest_range_m + r.f_explored * explored
         };
         // Extensions beyond Eq. 9 (all 0 in the paper's preset).
         reward -= r.step_cost;
@@ -604,20 +571,9 @@ impl Env {
             let (v_max, w_max) = (robot.v_max_mps.abs().max(1e-9), robot.w_max_radps.abs().max(1e-9));
             reward -= r.arc_penalty * (v / v_max).abs() * (w / w_max).abs();
         }
-        if r.heading_penalty > 0.0 {
-            let v_max = self.config.robot.v_max_mps.abs().max(1e-9);
-            reward -= r.heading_penalty * (v / v_max).abs() * (1.0 - heading_cos);
-        }
         if r.clearance_m > 0.0 {
-            let clearance_m = match r.clearance_from {
-                ClearanceFrom::Scan => shortest_range_m,
-                ClearanceFrom::Map => {
-                    let at = Point2::from(self.pose.translation.vector);
-                    crate::robot::nearest_occupied_m(&self.world.truth, &at, r.clearance_m)
-                }
-            };
-            if clearance_m < r.clearance_m {
-                reward -= r.clearance_penalty * (r.clearance_m - clearance_m) / r.clearance_m;
+            if shortest_range_m < r.clearance_m {
+                reward -= r.clearance_penalty * (r.clearance_m - shortest_range_m) / r.clearance_m;
             }
         }
         if explored_now {
@@ -655,8 +611,8 @@ impl Env {
         })
     }
 
-    /// The path follower's command towards the path point the frontier features point at (the
-    /// base of `robot.residual_follower`); `None` with no frontier to go to or the features off.
+    /// The path follower's command towards the path point the frontier features point at (eval's
+    /// `follower` baseline); `None` with no frontier to go to or the features off.
     pub fn follower_command(&self) -> Option<[f64; 2]> {
         let target = self.frontier.as_ref()?.target?;
         let [v, w] = crate::explore::PathFollower::default().action(self, &target);
@@ -664,7 +620,7 @@ impl Env {
     }
 
     /// The latest observation: each beam's range divided by max range (no return = 1), then the
-    /// frontier features (3, then `frontier_sectors`) when `observation.frontier` is on, then
+    /// three frontier features when `observation.frontier` is on, then
     /// the previous command when `observation.previous_action` is on.
     pub fn observation(&self) -> &[f32] {
         &self.observation

@@ -425,10 +425,8 @@ fn frontier_view_point(planner: &Planner, goal: usize) -> Point2<f64> {
 }
 
 /// The path follower steering at the point the env's frontier features point at
-/// ([`Env::follower_command`]), nothing learned: the base command of `robot.residual_follower`,
-/// so a residual policy that outputs 0 drives as this does. Needs `observation.frontier` (and
-/// the residual off: this command is the whole command); with no frontier to go to it turns on
-/// the spot.
+/// ([`Env::follower_command`]), nothing learned: what the features alone are worth. Needs
+/// `observation.frontier`; with no frontier to go to it turns on the spot.
 #[derive(Debug, Clone, Copy, Default)]
 pub struct FeatureFollower;
 

@@ -566,30 +566,6 @@ impl Planner {
         })
     }
 
-    /// After a full [`Planner::search`] from `at`: for each of `out.len()` equal sectors around
-    /// the robot (sector 0 centred on `heading_rad`, the others counter-clockwise), 1 - d /
-    /// `scale_m` for the nearest reachable frontier cell whose centre lies in the sector (d its
-    /// path length, capped at `scale_m`), 0 when there is none. O(cells).
-    pub fn frontier_sectors(&self, at: &Point2<f64>, heading_rad: f64, scale_m: f64, out: &mut [f32]) {
-        out.fill(0.0);
-        let n = out.len();
-        if n == 0 {
-            return;
-        }
-        let width = std::f64::consts::TAU / n as f64;
-        for c in 0..self.len() {
-            let Some(d) = self.distance_m(c) else { continue };
-            if d >= scale_m || !self.is_frontier(c) {
-                continue;
-            }
-            let value = (1.0 - d / scale_m) as f32;
-            let to = self.center(c) - at;
-            let bearing = to.y.atan2(to.x) - heading_rad + 0.5 * width;
-            let k = (bearing.rem_euclid(std::f64::consts::TAU) / width) as usize % n;
-            out[k] = out[k].max(value);
-        }
-    }
-
     /// Frontier clusters of the region the last full search reached (8-connected frontier
     /// cells), each with its goal (see [`Planner::for_each_cluster`]).
     pub fn frontiers(&mut self) -> Vec<Frontier> {

@@ -94,29 +94,6 @@ pub fn disk_overlaps_occupied(truth: &GroundTruth, center: &Point2<f64>, radius_
     false
 }
 
-/// Distance from `center` to the nearest occupied cell of `truth` (cells outside the grid count
-/// as occupied), metres, or `within_m` when none is closer. Unlike the shortest laser beam it does
-/// not depend on the heading: turning on the spot does not change it. O((within_m / res)^2).
-pub fn nearest_occupied_m(truth: &GroundTruth, center: &Point2<f64>, within_m: f64) -> f64 {
-    let res = truth.resolution_m();
-    let g = (center.coords - truth.origin_m()) / res;
-    let r = within_m / res;
-    let (x0, x1) = ((g.x - r).floor() as i64, (g.x + r).floor() as i64);
-    let (y0, y1) = ((g.y - r).floor() as i64, (g.y + r).floor() as i64);
-    let mut best2 = r * r;
-    for iy in y0..=y1 {
-        for ix in x0..=x1 {
-            if !truth.is_occupied_at(ix, iy) {
-                continue;
-            }
-            let dx = g.x - g.x.clamp(ix as f64, ix as f64 + 1.0);
-            let dy = g.y - g.y.clamp(iy as f64, iy as f64 + 1.0);
-            best2 = best2.min(dx * dx + dy * dy);
-        }
-    }
-    best2.sqrt() * res
-}
-
 /// The result of applying one action for one control period.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Motion {

@@ -84,25 +84,19 @@ fn reaching_the_explored_coverage_is_terminal_with_the_normal_reward() {
 
 #[test]
 fn the_reward_is_equation_nine() {
-    for range_term in [sim::config::RangeTerm::Min, sim::config::RangeTerm::Mean] {
-        let mut config = SimConfig::default();
-        config.reward.range_term = range_term;
-        let mut env = env_on(&config, builtin("obstacles"), 3);
-        let r = config.reward.clone();
-        for (v, w) in [(0.4f32, 0.0f32), (0.2, 0.3), (0.9, -0.7), (0.0, 0.1)] {
-            let outcome = env.step([v, w]).unwrap();
-            let (v, w) = ((v as f64).clamp(0.0, 0.4), (w as f64).clamp(-0.4, 0.4));
-            let ranges = env.ranges_m();
-            let s = match range_term {
-                sim::config::RangeTerm::Min => ranges.iter().copied().fold(f64::INFINITY, f64::min),
-                sim::config::RangeTerm::Mean => ranges.iter().sum::<f64>() / ranges.len() as f64,
-            };
-            let want = r.k_linear * v + r.q_angular * w * w + r.d_range * s + r.f_explored * outcome.info.explored;
-            assert!((outcome.reward - want).abs() < 1e-12, "{} vs {want}", outcome.reward);
-            let obs = env.observation();
-            for (o, range) in obs.iter().zip(ranges) {
-                assert!((*o as f64 - range / config.laser.max_range_m).abs() < 1e-6);
-            }
+    let config = SimConfig::default();
+    let mut env = env_on(&config, builtin("obstacles"), 3);
+    let r = config.reward.clone();
+    for (v, w) in [(0.4f32, 0.0f32), (0.2, 0.3), (0.9, -0.7), (0.0, 0.1)] {
+        let outcome = env.step([v, w]).unwrap();
+        let (v, w) = ((v as f64).clamp(0.0, 0.4), (w as f64).clamp(-0.4, 0.4));
+        let ranges = env.ranges_m();
+        let s = ranges.iter().copied().fold(f64::INFINITY, f64::min);
+        let want = r.k_linear * v + r.q_angular * w * w + r.d_range * s + r.f_explored * outcome.info.explored;
+        assert!((outcome.reward - want).abs() < 1e-12, "{} vs {want}", outcome.reward);
+        let obs = env.observation();
+        for (o, range) in obs.iter().zip(ranges) {
+            assert!((*o as f64 - range / config.laser.max_range_m).abs() < 1e-6);
         }
     }
 }
@@ -184,34 +178,4 @@ fn a_batch_steps_like_single_envs_on_one_or_two_threads() {
             break;
         }
     }
-}
-
-#[test]
-fn a_map_clearance_does_not_change_as_the_robot_turns() {
-    // 0.25 m from the wall at x = 20, facing away from it (the wall in the laser's blind sector),
-    // turning on the spot; only the clearance term is on.
-    let rewards = |from: sim::config::ClearanceFrom| {
-        let mut config = SimConfig::default();
-        config.reward = sim::config::RewardConfig {
-            k_linear: 0.0,
-            q_angular: 0.0,
-            d_range: 0.0,
-            f_explored: 0.0,
-            clearance_m: 0.35,
-            clearance_penalty: 0.3,
-            clearance_from: from,
-            ..config.reward
-        };
-        let mut env = Env::with_map(&config, builtin("simple"));
-        env.reset(1, &Start::Pose(pose(19.75, 7.5, std::f64::consts::PI))).unwrap();
-        (0..8).map(|_| env.step([0.0, 0.4]).unwrap().reward).collect::<Vec<f64>>()
-    };
-    let want = -0.3 * (0.35 - 0.25) / 0.35;
-    for r in rewards(sim::config::ClearanceFrom::Map) {
-        assert!((r - want).abs() < 1e-9, "{r} vs {want}");
-    }
-    // The shortest beam sees the wall at its nearest only when the robot faces it.
-    let scan = rewards(sim::config::ClearanceFrom::Scan);
-    assert!(scan[0] > want + 0.03, "{scan:?}");
-    assert!(scan.iter().any(|r| (r - want).abs() < 0.002), "{scan:?}");
 }
