@@ -6,7 +6,8 @@
 //! `bump_identical_poses` identical poses, explored at `explored_coverage`, truncated at
 //! `max_steps`). No I/O, no allocation per step, deterministic given the reset seed.
 
-use crate::config::{FrontierGoal, SimConfig, StartConfig, FRONTIER_FEATURES, PREVIOUS_ACTION_FEATURES};
+use crate::config::{FrontierGoal, RobotConfig, SimConfig, StartConfig, FRONTIER_FEATURES, PREVIOUS_ACTION_FEATURES};
+use crate::follow::Sensing;
 use crate::grid::{GridError, GroundTruth};
 use crate::laser::{cast, BeamLayout};
 use crate::occupancy::OccupancyMap;
@@ -409,12 +410,12 @@ impl Env {
         let (margin, v_min) = (self.config.robot.safety_margin_m, self.config.robot.v_min_mps);
         let mut v = v;
         for _ in 0..4 {
-            if v <= v_min.max(0.0) || crate::explore::arc_is_clear(self, v, w, margin) {
+            if v <= v_min.max(0.0) || crate::follow::arc_is_clear(self, v, w, margin) {
                 return v;
             }
             v = (0.5 * v).max(v_min);
         }
-        if crate::explore::arc_is_clear(self, v, w, margin) {
+        if crate::follow::arc_is_clear(self, v, w, margin) {
             v
         } else {
             v_min.max(0.0).min(v)
@@ -464,7 +465,7 @@ impl Env {
                 f.planner.search(&at, false);
             } else {
                 // As far as the sticky choice and the previous goal's distance need.
-                f.planner.search_near(&at, f.goal, crate::explore::STICKY_MARGIN_M);
+                f.planner.search_near(&at, f.goal, crate::plan::STICKY_MARGIN_M);
             }
             if let Some(before) = before.take() {
                 // The previous goal's distance now, bounded by one period at full speed.
@@ -473,14 +474,14 @@ impl Env {
                 f.progress_m = (before - now).clamp(-bound, bound);
             }
             let choice = match o.frontier_goal {
-                FrontierGoal::Nearest => f.planner.nearest_frontier_sticky(f.goal, crate::explore::STICKY_MARGIN_M),
+                FrontierGoal::Nearest => f.planner.nearest_frontier_sticky(f.goal, crate::plan::STICKY_MARGIN_M),
                 // search_near searched everything when the kept goal is unreachable.
                 FrontierGoal::Gain => match keep.filter(|&g| f.planner.distance_m(g).is_some()) {
                     Some(g) => Some(g),
                     None => {
                         f.since_choice = 0;
                         let range_m = self.layout.max_range_m();
-                        f.planner.gain_frontier(range_m, crate::explore::GAIN_RAYS, o.frontier_gain_offset_m)
+                        f.planner.gain_frontier(range_m, crate::plan::GAIN_RAYS, o.frontier_gain_offset_m)
                     }
                 },
             };
@@ -495,7 +496,7 @@ impl Env {
             let same = f.goal.is_some_and(|g| {
                 g == goal
                     || (o.frontier_goal == FrontierGoal::Gain
-                        && f.planner.chebyshev_cells(g, goal) <= crate::explore::GAIN_SAME_GOAL_CELLS)
+                        && f.planner.chebyshev_cells(g, goal) <= crate::plan::GAIN_SAME_GOAL_CELLS)
             });
             if same {
                 f.steps_at_goal += 1;
@@ -514,7 +515,7 @@ impl Env {
                 continue;
             }
             let target = f.planner.lookahead(goal, o.lookahead_m, &mut f.path).unwrap_or(at);
-            let bearing = if (target - at).norm() < 1e-9 { 0.0 } else { crate::explore::bearing(&self.pose, &target) };
+            let bearing = if (target - at).norm() < 1e-9 { 0.0 } else { crate::follow::bearing(&self.pose, &target) };
             features = [bearing.sin() as f32, bearing.cos() as f32, (distance_m / o.distance_scale_m).min(1.0) as f32];
             f.target = Some(target);
             break;
@@ -615,7 +616,7 @@ impl Env {
     /// `follower` baseline); `None` with no frontier to go to or the features off.
     pub fn follower_command(&self) -> Option<[f64; 2]> {
         let target = self.frontier.as_ref()?.target?;
-        let [v, w] = crate::explore::PathFollower::default().action(self, &target);
+        let [v, w] = crate::follow::PathFollower::default().action(self, &target);
         Some([v as f64, w as f64])
     }
 
@@ -674,6 +675,22 @@ impl Env {
     /// The configuration.
     pub fn config(&self) -> &SimConfig {
         &self.config
+    }
+}
+
+/// What the path follower and the collision monitor read of the env.
+impl Sensing for Env {
+    fn robot(&self) -> &RobotConfig {
+        &self.config.robot
+    }
+    fn pose(&self) -> &Pose {
+        &self.pose
+    }
+    fn beams(&self) -> &BeamLayout {
+        &self.layout
+    }
+    fn ranges_m(&self) -> &[f64] {
+        &self.ranges_m
     }
 }
 

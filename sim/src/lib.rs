@@ -19,6 +19,7 @@
 pub mod config;
 pub mod env;
 pub mod explore;
+pub mod follow;
 pub mod grid;
 pub mod laser;
 pub mod maps;

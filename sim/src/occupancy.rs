@@ -42,6 +42,17 @@ fn logit(p: f64) -> f64 {
     (p / (1.0 - p)).ln()
 }
 
+/// What the robot's map says about one map cell ([`OccupancyMap::class`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum CellClass {
+    /// Never observed.
+    Unknown,
+    /// Observed, p <= 0.5.
+    Free,
+    /// Observed, p > 0.5.
+    Occupied,
+}
+
 /// What one scan did to the map.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct ScanUpdate {
@@ -193,14 +204,14 @@ impl OccupancyMap {
 
     /// Unknown (never observed), free (p <= 0.5) or occupied (p > 0.5).
     #[inline]
-    pub fn class(&self, index: usize) -> crate::plan::CellClass {
+    pub fn class(&self, index: usize) -> CellClass {
         let word = self.word[index];
         if word & OBSERVED == 0 {
-            crate::plan::CellClass::Unknown
+            CellClass::Unknown
         } else if level_of(word) > 0 {
-            crate::plan::CellClass::Occupied
+            CellClass::Occupied
         } else {
-            crate::plan::CellClass::Free
+            CellClass::Free
         }
     }
 

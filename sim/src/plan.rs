@@ -15,7 +15,7 @@
 //! first frontier when only the nearest is wanted.
 
 use crate::grid::GroundTruth;
-use crate::occupancy::OccupancyMap;
+use crate::occupancy::{CellClass, OccupancyMap};
 use nalgebra::{Point2, Vector2};
 
 /// Unobserved map cells a frontier's neighbourhood must hold.
@@ -58,6 +58,19 @@ impl GoalProgress {
         self.stalled
     }
 }
+
+/// A frontier goal is kept until another is this much nearer, metres.
+pub const STICKY_MARGIN_M: f64 = 1.0;
+
+/// The gain choice's path-length offset, metres ([`Planner::gain_frontier`]; the `frontier-gain` explorer).
+pub const GAIN_OFFSET_M: f64 = 1.0;
+
+/// Rays of the gain choice's visibility scan from each frontier goal.
+pub const GAIN_RAYS: usize = 32;
+
+/// In the frontier features, a gain choice within this many planning cells (Chebyshev) of the
+/// last goal is the same goal for the stall and arrival rules.
+pub const GAIN_SAME_GOAL_CELLS: usize = 2;
 
 /// Chamfer cost of an orthogonal move.
 const ORTHOGONAL: u32 = 5;
@@ -726,17 +739,6 @@ impl Planner {
         }
         total
     }
-}
-
-/// What the robot's map says about one map cell.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum CellClass {
-    /// Never observed.
-    Unknown,
-    /// Observed, p <= 0.5.
-    Free,
-    /// Observed, p > 0.5.
-    Occupied,
 }
 
 #[cfg(test)]
