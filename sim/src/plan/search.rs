@@ -1,0 +1,169 @@
+//! Geodesic search over the coarse grid (Dial's bucket queue on 5-7 chamfer costs), path
+//! lengths, paths and the lookahead point along them.
+
+use super::{Planner, BUCKETS, DIAGONAL, ESCAPE_RADIUS, ORTHOGONAL, UNREACHED};
+use nalgebra::Point2;
+
+/// Where a search stops.
+#[derive(Debug, Clone, Copy)]
+enum Until {
+    /// Every reachable cell.
+    All,
+    /// The first frontier popped.
+    FirstFrontier,
+    /// Every cell up to the first frontier's distance plus `margin` (chamfer units), and `keep`.
+    NearFrontier { keep: Option<usize>, margin: u32 },
+}
+
+impl Planner {
+    /// Geodesic search from `from` over passable cells. With `nearest_frontier`, stops at the
+    /// first frontier reached and returns it; otherwise searches everything and returns `None`.
+    /// Afterwards [`Planner::distance`] and [`Planner::path_to`] describe the searched region.
+    pub fn search(&mut self, from: &Point2<f64>, nearest_frontier: bool) -> Option<usize> {
+        self.dial(from, if nearest_frontier { Until::FirstFrontier } else { Until::All })
+    }
+
+    /// The part of a full [`Planner::search`] that [`Planner::nearest_frontier_sticky`]`(keep,
+    /// margin_m)` and `distance_m(keep)` read, so both give what they give after a full search:
+    /// it stops once every cell up to the nearest frontier's distance plus `margin_m` (and
+    /// `keep`, when reachable) has its final distance. Cells beyond have none or one that may
+    /// be too long. Most steps need a small part of the room.
+    pub fn search_near(&mut self, from: &Point2<f64>, keep: Option<usize>, margin_m: f64) {
+        // One chamfer unit more than the margin, so the float comparison's rounding cannot
+        // reach a cell left unfinished.
+        let margin = (margin_m / self.cell_m * ORTHOGONAL as f64).ceil().max(0.0) as u32 + 1;
+        self.dial(from, Until::NearFrontier { keep, margin });
+    }
+
+    /// Dial's algorithm from `from` until `until`.
+    fn dial(&mut self, from: &Point2<f64>, until: Until) -> Option<usize> {
+        self.dist.fill(UNREACHED);
+        self.visited.clear();
+        for b in &mut self.buckets {
+            b.clear();
+        }
+        let start = self.cell_of(from)?;
+        self.start = start;
+        // `passable` once per cell: traversable, or not occupied nor closed near the start.
+        self.passable.copy_from_slice(&self.traversable);
+        let (w, h) = (self.width as i64, self.height as i64);
+        let (sx, sy) = ((start % self.width) as i64, (start / self.width) as i64);
+        for y in (sy - ESCAPE_RADIUS).max(0)..=(sy + ESCAPE_RADIUS).min(h - 1) {
+            for x in (sx - ESCAPE_RADIUS).max(0)..=(sx + ESCAPE_RADIUS).min(w - 1) {
+                let c = (y * w + x) as usize;
+                self.passable[c] = self.traversable[c] || !(self.occupied[c] || self.closed[c]);
+            }
+        }
+        self.dist[start] = 0;
+        self.parent[start] = start as u32;
+        self.buckets[0].push(start as u32);
+        // The 8 moves as (dx, dy), in the order they are tried.
+        const MOVES: [(i64, i64); 8] = [(1, 0), (-1, 0), (0, 1), (0, -1), (1, 1), (1, -1), (-1, 1), (-1, -1)];
+        let mut pending = 1usize;
+        let mut d = 0u32;
+        // The distance of the first frontier reached (Until::NearFrontier).
+        let mut frontier_d: Option<u32> = None;
+        // Every cell enters a bucket at most 8 times (once per neighbour): bounded.
+        while pending > 0 {
+            let slot = d as usize % BUCKETS;
+            while let Some(c) = self.buckets[slot].pop() {
+                pending -= 1;
+                let c = c as usize;
+                if self.dist[c] != d {
+                    continue;
+                }
+                self.visited.push(c as u32);
+                match until {
+                    Until::FirstFrontier if self.is_frontier(c) => return Some(c),
+                    Until::NearFrontier { .. } if frontier_d.is_none() && self.is_frontier(c) => frontier_d = Some(d),
+                    _ => {}
+                }
+                let (x, y) = ((c % self.width) as i64, (c / self.width) as i64);
+                let interior = x > 0 && y > 0 && x + 1 < w && y + 1 < h;
+                for (dx, dy) in MOVES {
+                    let (nx, ny) = (x + dx, y + dy);
+                    if !interior && (nx < 0 || ny < 0 || nx >= w || ny >= h) {
+                        continue;
+                    }
+                    let n = (ny * w + nx) as usize;
+                    let diagonal = dx != 0 && dy != 0;
+                    if !self.passable[n]
+                        || (diagonal && !(self.passable[(y * w + nx) as usize] && self.passable[(ny * w + x) as usize]))
+                    {
+                        continue;
+                    }
+                    let nd = d + if diagonal { DIAGONAL } else { ORTHOGONAL };
+                    if nd < self.dist[n] {
+                        self.dist[n] = nd;
+                        self.parent[n] = c as u32;
+                        self.buckets[nd as usize % BUCKETS].push(n as u32);
+                        pending += 1;
+                    }
+                }
+            }
+            // Every cell at distance d or less now has its final distance (pushes during level
+            // d are at d + 5 or more), and no other cell has one that low.
+            if let (Until::NearFrontier { keep, margin }, Some(frontier_d)) = (until, frontier_d) {
+                if d >= frontier_d + margin && keep.is_none_or(|k| self.dist[k] <= d) {
+                    break;
+                }
+            }
+            d += 1;
+        }
+        None
+    }
+
+    /// Path length from the last search's start to `cell`, metres (`None` if unreached).
+    pub fn distance_m(&self, cell: usize) -> Option<f64> {
+        let d = self.dist[cell];
+        (d != UNREACHED).then(|| d as f64 / ORTHOGONAL as f64 * self.cell_m)
+    }
+
+    /// Cells from the last search's start to `goal` (start first), empty if unreached.
+    pub fn path_to(&self, goal: usize, out: &mut Vec<usize>) {
+        out.clear();
+        if self.dist[goal] == UNREACHED {
+            return;
+        }
+        let mut c = goal;
+        // A parent chain strictly decreases the distance: at most `len` links.
+        for _ in 0..self.len() {
+            out.push(c);
+            if c == self.start {
+                break;
+            }
+            c = self.parent[c] as usize;
+        }
+        out.reverse();
+    }
+
+    /// The farthest point of the path to `goal`, at most `lookahead_m` along it, that the robot
+    /// sees along a straight line of traversable (or path) cells, so steering at it never cuts a
+    /// corner; at least the path's next cell. World metres.
+    pub fn lookahead(&self, goal: usize, lookahead_m: f64, path: &mut Vec<usize>) -> Option<Point2<f64>> {
+        self.path_to(goal, path);
+        let from = self.center(*path.first()?);
+        let mut best = path[1.min(path.len() - 1)];
+        for (i, &c) in path.iter().enumerate().skip(2) {
+            // Only the path up to `c` may excuse a non-traversable cell on the line (and keeps
+            // the check proportional to the lookahead, not to the whole path).
+            if self.dist[c] as f64 / ORTHOGONAL as f64 * self.cell_m > lookahead_m
+                || !self.line_clear(&from, &self.center(c), &path[..=i])
+            {
+                break;
+            }
+            best = c;
+        }
+        Some(self.center(best))
+    }
+
+    /// Whether the segment between two points crosses only traversable cells or cells of `path`
+    /// (sampled every quarter cell).
+    pub fn line_clear(&self, a: &Point2<f64>, b: &Point2<f64>, path: &[usize]) -> bool {
+        let n = ((b - a).norm() / (0.25 * self.cell_m)).ceil() as usize;
+        (0..=n).all(|k| {
+            let p = a + (b - a) * (k as f64 / n.max(1) as f64);
+            self.cell_of(&p).is_some_and(|c| self.traversable[c] || path.contains(&c))
+        })
+    }
+}

@@ -1,0 +1,307 @@
+//! The planner's test oracle: its update and search as first written, which the optimised
+//! ones (full and incremental update, full and early-stopping search, the cluster walk) must
+//! equal on partly seen rooms.
+
+use super::*;
+use crate::config::SimConfig;
+use crate::env::{Env, MapSource, Start};
+use crate::occupancy::{CellClass, OccupancyMap};
+use nalgebra::{Point2, Vector2};
+
+/// The planner's update and search as first written (a bounds check and a `passable` test
+/// per neighbour, a 3 x 3 scan per cell): the optimised ones must give the same grid,
+/// distances, parents and frontier, so the features (and trained policies) do not change.
+impl Planner {
+    fn update_reference(&mut self, map: &OccupancyMap) {
+        self.occupied.fill(false);
+        self.unknown.fill(0);
+        let f = self.factor;
+        for fy in 0..self.fine_height {
+            for fx in 0..self.fine_width {
+                let c = (fy / f) * self.width + fx / f;
+                match map.class(fy * self.fine_width + fx) {
+                    CellClass::Unknown => self.unknown[c] += 1,
+                    CellClass::Occupied => self.occupied[c] = true,
+                    CellClass::Free => {}
+                }
+            }
+        }
+        let (w, h) = (self.width as i64, self.height as i64);
+        for y in 0..h {
+            for x in 0..w {
+                let mut blocked = false;
+                for dy in -1..=1 {
+                    for dx in -1..=1 {
+                        let (nx, ny) = (x + dx, y + dy);
+                        blocked |= nx < 0 || ny < 0 || nx >= w || ny >= h || self.occupied[(ny * w + nx) as usize];
+                    }
+                }
+                let c = (y * w + x) as usize;
+                self.traversable[c] = !blocked && !self.closed[c];
+            }
+        }
+    }
+
+    fn nearest_frontier_sticky_reference(&self, current: Option<usize>, margin_m: f64) -> Option<usize> {
+        let mut nearest: Option<usize> = None;
+        for c in 0..self.len() {
+            if self.dist[c] != UNREACHED && nearest.is_none_or(|n| self.dist[c] < self.dist[n]) && self.is_frontier(c) {
+                nearest = Some(c);
+            }
+        }
+        self.keep_or_nearest(current, nearest?, margin_m)
+    }
+
+    fn passable_reference(&self, cell: usize) -> bool {
+        if self.traversable[cell] {
+            return true;
+        }
+        if self.occupied[cell] || self.closed[cell] {
+            return false;
+        }
+        let (x, y) = ((cell % self.width) as i64, (cell / self.width) as i64);
+        let (sx, sy) = ((self.start % self.width) as i64, (self.start / self.width) as i64);
+        (x - sx).abs() <= ESCAPE_RADIUS && (y - sy).abs() <= ESCAPE_RADIUS
+    }
+
+    fn search_reference(&mut self, from: &Point2<f64>, nearest_frontier: bool) -> Option<usize> {
+        self.dist.fill(UNREACHED);
+        for b in &mut self.buckets {
+            b.clear();
+        }
+        let start = self.cell_of(from)?;
+        self.start = start;
+        self.dist[start] = 0;
+        self.parent[start] = start as u32;
+        self.buckets[0].push(start as u32);
+        let (w, h) = (self.width as i64, self.height as i64);
+        let mut pending = 1usize;
+        let mut d = 0u32;
+        while pending > 0 {
+            let slot = d as usize % BUCKETS;
+            while let Some(c) = self.buckets[slot].pop() {
+                pending -= 1;
+                let c = c as usize;
+                if self.dist[c] != d {
+                    continue;
+                }
+                if nearest_frontier && self.is_frontier(c) {
+                    return Some(c);
+                }
+                let (x, y) = ((c % self.width) as i64, (c / self.width) as i64);
+                for (dx, dy) in [(1, 0), (-1, 0), (0, 1), (0, -1), (1, 1), (1, -1), (-1, 1), (-1, -1)] {
+                    let (nx, ny) = (x + dx, y + dy);
+                    if nx < 0 || ny < 0 || nx >= w || ny >= h {
+                        continue;
+                    }
+                    let n = (ny * w + nx) as usize;
+                    let diagonal = dx != 0 && dy != 0;
+                    if !self.passable_reference(n)
+                        || (diagonal
+                            && !(self.passable_reference((y * w + nx) as usize)
+                                && self.passable_reference((ny * w + x) as usize)))
+                    {
+                        continue;
+                    }
+                    let nd = d + if diagonal { DIAGONAL } else { ORTHOGONAL };
+                    if nd < self.dist[n] {
+                        self.dist[n] = nd;
+                        self.parent[n] = c as u32;
+                        self.buckets[nd as usize % BUCKETS].push(n as u32);
+                        pending += 1;
+                    }
+                }
+            }
+            d += 1;
+        }
+        None
+    }
+}
+
+#[test]
+fn the_gain_choice_is_the_best_cluster_by_the_straightforward_scan() {
+    // On partly seen rooms: the choice's value by the float scan from its goal's centre
+    // (`visible_unknown`) is within 5 % of the best cluster's by that scan (the offset rays
+    // can differ where a ray runs along a cell edge), and the two scans agree closely.
+    let config = SimConfig::default();
+    let source =
+        MapSource::Procedural { config: config.world.procedural.clone(), resolution_m: config.world.resolution_m };
+    let mut chosen = 0;
+    for seed in 1..=12u64 {
+        let mut env = Env::new(&config, source.clone()).unwrap();
+        env.reset(seed, &Start::Random).unwrap();
+        let mut planner = Planner::new(&env.world().truth, 0.2);
+        for step in 0..100u64 {
+            env.step([0.3, if (step / 12) % 2 == 0 { 0.3 } else { -0.25 }]).unwrap();
+            if env.episode().end.is_some() {
+                break;
+            }
+            if step % 3 != 0 {
+                continue;
+            }
+            planner.update(env.occupancy());
+            let at = Point2::from(env.pose().translation.vector);
+            planner.search(&at, false);
+            let value = |p: &Planner, goal: usize| {
+                (p.visible_unknown(&p.center(goal), 4.0, 32) as f64 + 1.0) / (p.distance_m(goal).unwrap() + 1.0)
+            };
+            // The clusters' goals, straightforwardly: flood each cluster from its lowest
+            // cell, keep its least (distance, index) cell.
+            let mut label = vec![false; planner.len()];
+            let mut goals = Vec::new();
+            for seed in 0..planner.len() {
+                if label[seed] || planner.dist[seed] == UNREACHED || !planner.is_frontier(seed) {
+                    continue;
+                }
+                let (mut stack, mut goal) = (vec![seed], seed);
+                label[seed] = true;
+                while let Some(c) = stack.pop() {
+                    if (planner.dist[c], c) < (planner.dist[goal], goal) {
+                        goal = c;
+                    }
+                    let (x, y) = ((c % planner.width) as i64, (c / planner.width) as i64);
+                    for (dx, dy) in (-1..=1).flat_map(|dy| (-1..=1).map(move |dx| (dx, dy))) {
+                        let (nx, ny) = (x + dx, y + dy);
+                        if nx < 0 || ny < 0 || nx >= planner.width as i64 || ny >= planner.height as i64 {
+                            continue;
+                        }
+                        let m = (ny * planner.width as i64 + nx) as usize;
+                        if !label[m] && planner.dist[m] != UNREACHED && planner.is_frontier(m) {
+                            label[m] = true;
+                            stack.push(m);
+                        }
+                    }
+                }
+                goals.push(goal);
+            }
+            // The walk that frontiers() and the gain choice share finds the same clusters.
+            let mut walked: Vec<usize> = planner.frontiers().iter().map(|f| f.goal).collect();
+            walked.sort_unstable();
+            let mut sorted = goals.clone();
+            sorted.sort_unstable();
+            assert_eq!(walked, sorted, "seed {seed} step {step}");
+            let best = goals.iter().map(|&g| value(&planner, g)).fold(f64::MIN, f64::max);
+            let Some(goal) = planner.gain_frontier(4.0, 32, 1.0) else {
+                assert!(goals.is_empty(), "seed {seed} step {step}");
+                continue;
+            };
+            assert!(goals.contains(&goal), "seed {seed} step {step}: {goal} is no cluster's goal");
+            assert!(
+                value(&planner, goal) >= 0.95 * best,
+                "seed {seed} step {step}: {} vs {best}",
+                value(&planner, goal)
+            );
+            for &g in &goals {
+                let (a, b) =
+                    (planner.scan_unknown(g, &planner.scratch), planner.visible_unknown(&planner.center(g), 4.0, 32));
+                assert!(a.abs_diff(b) as f64 <= 0.05 * b as f64 + 8.0, "seed {seed} step {step}: {a} vs {b}");
+            }
+            chosen += 1;
+        }
+    }
+    assert!(chosen >= 30, "too few choices compared: {chosen}");
+}
+
+#[test]
+fn update_and_search_equal_the_reference_on_partly_seen_rooms() {
+    let config = SimConfig::default();
+    let source =
+        MapSource::Procedural { config: config.world.procedural.clone(), resolution_m: config.world.resolution_m };
+    let (mut compared, mut sticky_checked) = (0, 0);
+    for seed in 1..=6u64 {
+        let mut env = Env::new(&config, source.clone()).unwrap();
+        env.reset(seed, &Start::Random).unwrap();
+        let truth = env.world().truth.clone();
+        let (mut fast, mut reference) = (Planner::new(&truth, 0.2), Planner::new(&truth, 0.2));
+        // Updated from each scan's cells only, from the first scan's full update on.
+        let mut incremental = Planner::new(&truth, 0.2);
+        incremental.update(env.occupancy());
+        for step in 0..120u64 {
+            // A wandering robot: the map fills in from one side.
+            let w = if (step / 15) % 2 == 0 { 0.3 } else { -0.2 };
+            env.step([0.3, w]).unwrap();
+            if env.episode().end.is_some() {
+                break;
+            }
+            incremental.update_cells(env.occupancy(), env.occupancy().last_scan_cells());
+            if step % 10 != 0 {
+                continue;
+            }
+            if step == 60 {
+                // Closed cells and a blacklist count in both.
+                let at = Point2::from(env.pose().translation.vector);
+                fast.search(&at, false);
+                let mut path = Vec::new();
+                if let Some(goal) = fast.nearest_frontier_sticky_reference(None, 0.0) {
+                    fast.path_to(goal, &mut path);
+                    fast.close_path_ahead(&path, 0.6);
+                    reference.closed.copy_from_slice(&fast.closed);
+                    // As close_path_ahead does: closed, and not traversable from now on.
+                    for c in (0..fast.len()).filter(|&c| fast.closed[c]) {
+                        incremental.closed[c] = true;
+                        incremental.traversable[c] = false;
+                    }
+                    fast.blacklist(goal, 1);
+                    reference.blacklist(goal, 1);
+                }
+            }
+            fast.update(env.occupancy());
+            reference.update_reference(env.occupancy());
+            assert_eq!(fast.occupied, reference.occupied, "seed {seed} step {step}");
+            assert_eq!(fast.unknown, reference.unknown, "seed {seed} step {step}");
+            assert_eq!(fast.traversable, reference.traversable, "seed {seed} step {step}");
+            assert_eq!(incremental.occupied, reference.occupied, "seed {seed} step {step}");
+            assert_eq!(incremental.unknown, reference.unknown, "seed {seed} step {step}");
+            assert_eq!(incremental.traversable, reference.traversable, "seed {seed} step {step}");
+            // From the robot, from a cell beside a wall (the escape area), from the corner.
+            let at = Point2::from(env.pose().translation.vector);
+            for from in [at, at + Vector2::new(0.45, -0.3), Point2::new(0.05, 0.05)] {
+                for nearest in [false, true] {
+                    let a = fast.search(&from, nearest);
+                    let b = reference.search_reference(&from, nearest);
+                    assert_eq!(a, b, "seed {seed} step {step} from {from}");
+                    assert_eq!(fast.dist, reference.dist, "seed {seed} step {step} from {from}");
+                    let reached: Vec<usize> = (0..fast.len()).filter(|&c| fast.dist[c] != UNREACHED).collect();
+                    for &c in &reached {
+                        assert_eq!(fast.parent[c], reference.parent[c], "seed {seed} step {step} cell {c}");
+                    }
+                    compared += reached.len();
+                    if !nearest {
+                        let (a, b) = (
+                            fast.nearest_frontier_sticky(None, 1.0),
+                            reference.nearest_frontier_sticky_reference(None, 1.0),
+                        );
+                        assert_eq!(a, b, "seed {seed} step {step} from {from}");
+                    }
+                }
+                // The features' search stops early: the same sticky choice, the same
+                // distance to the kept goal and the same path, whichever goal is kept.
+                reference.search_reference(&from, false);
+                let frontiers = reference.frontiers();
+                let mut keeps = vec![None, Some(reference.start)];
+                keeps.extend(frontiers.iter().map(|f| Some(f.goal)));
+                for keep in keeps {
+                    for margin_m in [0.0, 1.0] {
+                        fast.search_near(&from, keep, margin_m);
+                        let a = fast.nearest_frontier_sticky(keep, margin_m);
+                        let b = reference.nearest_frontier_sticky_reference(keep, margin_m);
+                        assert_eq!(a, b, "seed {seed} step {step} keep {keep:?}");
+                        if let Some(k) = keep {
+                            assert_eq!(fast.distance_m(k), reference.distance_m(k), "seed {seed} step {step}");
+                        }
+                        if let Some(goal) = a {
+                            let (mut pa, mut pb) = (Vec::new(), Vec::new());
+                            fast.path_to(goal, &mut pa);
+                            reference.path_to(goal, &mut pb);
+                            assert_eq!(pa, pb, "seed {seed} step {step} goal {goal}");
+                            assert_eq!(fast.distance_m(goal), reference.distance_m(goal));
+                            sticky_checked += 1;
+                        }
+                    }
+                }
+            }
+        }
+    }
+    assert!(compared > 100_000, "too few reached cells compared: {compared}");
+    assert!(sticky_checked > 200, "too few sticky choices compared: {sticky_checked}");
+}
