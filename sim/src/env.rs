@@ -12,6 +12,7 @@ use crate::grid::{GridError, GroundTruth};
 use crate::laser::{cast, BeamLayout};
 use crate::occupancy::OccupancyMap;
 use crate::plan::{GoalProgress, Planner};
+use crate::reward::{reward, RewardInputs};
 use crate::robot::{drive, pose, CollisionGrid, Pose};
 use crate::{config::ProceduralConfig, maps};
 use nalgebra::Point2;
@@ -553,33 +554,16 @@ impl Env {
         let episode_rules = &self.config.episode;
         let bumped = self.same_pose_run >= episode_rules.bump_identical_poses;
         let explored_now = !bumped && coverage >= episode_rules.explored_coverage;
-        let r = &self.config.reward;
-        // Paper Eq. 9: r_t = k v_t + q w_t^2 + d s_t + f E_t; a bump ends the episode with the penalty.
-        let mut reward = if bumped {
-            r.collision_penalty
-        } else {
-            r.k_linear * v + r.q_angular * w * w + r.d_range * shortest_range_m + r.f_explored * explored
+        let terms = RewardInputs {
+            v_mps: v,
+            w_radps: w,
+            shortest_range_m,
+            explored,
+            frontier_progress_m: self.frontier.as_ref().map_or(0.0, |f| f.progress_m),
+            bumped,
+            explored_now,
         };
-        // Extensions beyond Eq. 9 (all 0 in the paper's preset).
-        reward -= r.step_cost;
-        if r.frontier_progress > 0.0 {
-            let full = self.config.robot.v_max_mps.abs() * self.config.robot.step_s;
-            let progress = self.frontier.as_ref().map_or(0.0, |f| f.progress_m);
-            reward += r.frontier_progress * progress / full.max(1e-9);
-        }
-        if r.arc_penalty > 0.0 {
-            let robot = &self.config.robot;
-            let (v_max, w_max) = (robot.v_max_mps.abs().max(1e-9), robot.w_max_radps.abs().max(1e-9));
-            reward -= r.arc_penalty * (v / v_max).abs() * (w / w_max).abs();
-        }
-        if r.clearance_m > 0.0 {
-            if shortest_range_m < r.clearance_m {
-                reward -= r.clearance_penalty * (r.clearance_m - shortest_range_m) / r.clearance_m;
-            }
-        }
-        if explored_now {
-            reward += r.explored_bonus;
-        }
+        let reward = reward(&self.config.reward, &self.config.robot, &terms);
         let steps = self.episode.steps + 1;
         let end = if bumped {
             Some(EndReason::Bumped)

@@ -26,6 +26,7 @@ pub mod maps;
 pub mod occupancy;
 pub mod plan;
 pub mod render;
+pub mod reward;
 pub mod robot;
 pub mod ros_map;
 
