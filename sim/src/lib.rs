@@ -2,9 +2,11 @@
 //! map_server files, procedural), a differential-drive robot with a 50-beam laser, the
 //! occupancy map it builds, the occupancy reward of Eq. 9 and the episode rules.
 //!
-//! The core (`grid`, `robot`, `laser`, `occupancy`, `env`, `maps`, `render`) does no I/O and is
-//! deterministic given a seed; `ros_map` and [`load_map_source`] read files. A step allocates
-//! nothing.
+//! The core (`grid`, `robot`, `laser`, `occupancy`, `plan`, `follow`, `reward`, `env`, `explore`,
+//! `maps`, `render`) does no I/O and is deterministic given a seed; `ros_map` and
+//! [`load_map_source`] read files. A step allocates nothing. The modules depend on each other
+//! without circles: `env` on `follow`, `plan`, `reward` and the world below them; `explore` on
+//! `env`.
 //!
 //! ```
 //! use sim::{config::SimConfig, env::{Env, Start}, maps};

@@ -6,6 +6,7 @@ mod episode;
 mod explore;
 mod geometry;
 mod maps;
+mod modules;
 mod occupancy;
 mod render;
 
