@@ -6,13 +6,13 @@
 //! `bump_identical_poses` identical poses, explored at `explored_coverage`, truncated at
 //! `max_steps`). No I/O, no allocation per step, deterministic given the reset seed.
 
-use crate::config::{
-    ClearanceFrom, FrontierGoal, RangeTerm, SimConfig, StartConfig, FRONTIER_FEATURES, PREVIOUS_ACTION_FEATURES,
-};
+use crate::config::{FrontierGoal, RobotConfig, SimConfig, StartConfig, FRONTIER_FEATURES, PREVIOUS_ACTION_FEATURES};
+use crate::follow::Sensing;
 use crate::grid::{GridError, GroundTruth};
 use crate::laser::{cast, BeamLayout};
 use crate::occupancy::OccupancyMap;
 use crate::plan::{GoalProgress, Planner};
+use crate::reward::{reward, RewardInputs};
 use crate::robot::{drive, pose, CollisionGrid, Pose};
 use crate::{config::ProceduralConfig, maps};
 use nalgebra::Point2;
@@ -411,20 +411,19 @@ impl Env {
         let (margin, v_min) = (self.config.robot.safety_margin_m, self.config.robot.v_min_mps);
         let mut v = v;
         for _ in 0..4 {
-            if v <= v_min.max(0.0) || crate::explore::arc_is_clear(self, v, w, margin) {
+            if v <= v_min.max(0.0) || crate::follow::arc_is_clear(self, v, w, margin) {
                 return v;
             }
             v = (0.5 * v).max(v_min);
         }
-        if crate::explore::arc_is_clear(self, v, w, margin) {
+        if crate::follow::arc_is_clear(self, v, w, margin) {
             v
         } else {
             v_min.max(0.0).min(v)
         }
     }
 
-    /// Writes the three frontier features and the frontier sectors after the ranges (see
-    /// `ObservationConfig`).
+    /// Writes the three frontier features after the ranges (see `ObservationConfig`).
     fn frontier_features(&mut self) {
         let Some(f) = self.frontier.as_deref_mut() else { return };
         let o = &self.config.observation;
@@ -463,11 +462,11 @@ impl Env {
             // The gain choice's goal, kept for `frontier_gain_every_steps` while a frontier.
             let keep =
                 f.goal.filter(|&g| gain && f.since_choice < o.frontier_gain_every_steps && f.planner.is_frontier(g));
-            if o.frontier_sectors > 0 || (gain && keep.is_none()) {
+            if gain && keep.is_none() {
                 f.planner.search(&at, false);
             } else {
                 // As far as the sticky choice and the previous goal's distance need.
-                f.planner.search_near(&at, f.goal, crate::explore::STICKY_MARGIN_M);
+                f.planner.search_near(&at, f.goal, crate::plan::STICKY_MARGIN_M);
             }
             if let Some(before) = before.take() {
                 // The previous goal's distance now, bounded by one period at full speed.
@@ -476,14 +475,14 @@ impl Env {
                 f.progress_m = (before - now).clamp(-bound, bound);
             }
             let choice = match o.frontier_goal {
-                FrontierGoal::Nearest => f.planner.nearest_frontier_sticky(f.goal, crate::explore::STICKY_MARGIN_M),
+                FrontierGoal::Nearest => f.planner.nearest_frontier_sticky(f.goal, crate::plan::STICKY_MARGIN_M),
                 // search_near searched everything when the kept goal is unreachable.
                 FrontierGoal::Gain => match keep.filter(|&g| f.planner.distance_m(g).is_some()) {
                     Some(g) => Some(g),
                     None => {
                         f.since_choice = 0;
                         let range_m = self.layout.max_range_m();
-                        f.planner.gain_frontier(range_m, crate::explore::GAIN_RAYS, o.frontier_gain_offset_m)
+                        f.planner.gain_frontier(range_m, crate::plan::GAIN_RAYS, o.frontier_gain_offset_m)
                     }
                 },
             };
@@ -498,7 +497,7 @@ impl Env {
             let same = f.goal.is_some_and(|g| {
                 g == goal
                     || (o.frontier_goal == FrontierGoal::Gain
-                        && f.planner.chebyshev_cells(g, goal) <= crate::explore::GAIN_SAME_GOAL_CELLS)
+                        && f.planner.chebyshev_cells(g, goal) <= crate::plan::GAIN_SAME_GOAL_CELLS)
             });
             if same {
                 f.steps_at_goal += 1;
@@ -517,19 +516,13 @@ impl Env {
                 continue;
             }
             let target = f.planner.lookahead(goal, o.lookahead_m, &mut f.path).unwrap_or(at);
-            let bearing = if (target - at).norm() < 1e-9 { 0.0 } else { crate::explore::bearing(&self.pose, &target) };
+            let bearing = if (target - at).norm() < 1e-9 { 0.0 } else { crate::follow::bearing(&self.pose, &target) };
             features = [bearing.sin() as f32, bearing.cos() as f32, (distance_m / o.distance_scale_m).min(1.0) as f32];
             f.target = Some(target);
             break;
         }
         let beams = self.layout.beams();
         self.observation[beams..beams + FRONTIER_FEATURES].copy_from_slice(&features);
-        let sectors = o.frontier_sectors as usize;
-        if sectors > 0 {
-            let first = beams + FRONTIER_FEATURES;
-            let out = &mut self.observation[first..first + sectors];
-            f.planner.frontier_sectors(&at, self.pose.rotation.angle(), o.distance_scale_m, out);
-        }
     }
 
     /// Applies `action = [v_mps, w_radps]` (clamped to the robot's bounds) for one control period.
@@ -543,32 +536,12 @@ impl Env {
         if !(action[0].is_finite() && action[1].is_finite()) {
             return Err(StepError::NonFiniteAction(action[0], action[1]));
         }
-        let (mut v, mut w) = (action[0] as f64, action[1] as f64);
-        if self.config.robot.residual_follower {
-            // With no frontier to go to the correction is the whole command.
-            if let Some([base_v, base_w]) = self.follower_command() {
-                v += base_v;
-                w += base_w;
-            }
-        }
+        let (v, w) = (action[0] as f64, action[1] as f64);
         let robot = &self.config.robot;
         let v = v.clamp(robot.v_min_mps, robot.v_max_mps);
         let w = w.clamp(-robot.w_max_radps, robot.w_max_radps);
-        // robot.turn_slows: a saturated turn command turns on the spot.
-        let v = if robot.turn_slows > 0.0 {
-            (v * (1.0 - robot.turn_slows * (w / robot.w_max_radps.max(1e-9)).abs())).max(robot.v_min_mps)
-        } else {
-            v
-        };
         self.set_previous_action(v, w);
         let v = if self.config.robot.safety_margin_m > 0.0 { self.safe_speed(v, w) } else { v };
-        // With a heading penalty: cos of the bearing to the path point the policy saw (1 without
-        // a frontier).
-        let heading_cos = if self.config.reward.heading_penalty > 0.0 {
-            self.frontier_observation().map_or(1.0, |f| f[1] as f64)
-        } else {
-            1.0
-        };
         let robot = &self.config.robot;
         let before = self.pose;
         let motion = drive(&mut self.pose, v, w, robot.step_s, self.substeps, &self.world.truth, &self.world.collision);
@@ -578,51 +551,19 @@ impl Env {
         let coverage = self.coverage();
 
         let shortest_range_m = self.ranges_m.iter().copied().fold(f64::INFINITY, f64::min);
-        let range_term = match self.config.reward.range_term {
-            RangeTerm::Min => shortest_range_m,
-            RangeTerm::Mean => self.ranges_m.iter().sum::<f64>() / self.ranges_m.len() as f64,
-        };
         let episode_rules = &self.config.episode;
         let bumped = self.same_pose_run >= episode_rules.bump_identical_poses;
         let explored_now = !bumped && coverage >= episode_rules.explored_coverage;
-        let r = &self.config.reward;
-        // Paper Eq. 9: r_t = k v_t + q w_t^2 + d s_t + f E_t; a bump ends the episode with the penalty.
-        let mut reward = if bumped {
-            r.collision_penalty
-        } else {
-            r.k_linear * v + r.q_angular * w * w + r.d_range * range_term + r.f_explored * explored
+        let terms = RewardInputs {
+            v_mps: v,
+            w_radps: w,
+            shortest_range_m,
+            explored,
+            frontier_progress_m: self.frontier.as_ref().map_or(0.0, |f| f.progress_m),
+            bumped,
+            explored_now,
         };
-        // Extensions beyond Eq. 9 (all 0 in the paper's preset).
-        reward -= r.step_cost;
-        if r.frontier_progress > 0.0 {
-            let full = self.config.robot.v_max_mps.abs() * self.config.robot.step_s;
-            let progress = self.frontier.as_ref().map_or(0.0, |f| f.progress_m);
-            reward += r.frontier_progress * progress / full.max(1e-9);
-        }
-        if r.arc_penalty > 0.0 {
-            let robot = &self.config.robot;
-            let (v_max, w_max) = (robot.v_max_mps.abs().max(1e-9), robot.w_max_radps.abs().max(1e-9));
-            reward -= r.arc_penalty * (v / v_max).abs() * (w / w_max).abs();
-        }
-        if r.heading_penalty > 0.0 {
-            let v_max = self.config.robot.v_max_mps.abs().max(1e-9);
-            reward -= r.heading_penalty * (v / v_max).abs() * (1.0 - heading_cos);
-        }
-        if r.clearance_m > 0.0 {
-            let clearance_m = match r.clearance_from {
-                ClearanceFrom::Scan => shortest_range_m,
-                ClearanceFrom::Map => {
-                    let at = Point2::from(self.pose.translation.vector);
-                    crate::robot::nearest_occupied_m(&self.world.truth, &at, r.clearance_m)
-                }
-            };
-            if clearance_m < r.clearance_m {
-                reward -= r.clearance_penalty * (r.clearance_m - clearance_m) / r.clearance_m;
-            }
-        }
-        if explored_now {
-            reward += r.explored_bonus;
-        }
+        let reward = reward(&self.config.reward, &self.config.robot, &terms);
         let steps = self.episode.steps + 1;
         let end = if bumped {
             Some(EndReason::Bumped)
@@ -655,16 +596,16 @@ impl Env {
         })
     }
 
-    /// The path follower's command towards the path point the frontier features point at (the
-    /// base of `robot.residual_follower`); `None` with no frontier to go to or the features off.
+    /// The path follower's command towards the path point the frontier features point at (eval's
+    /// `follower` baseline); `None` with no frontier to go to or the features off.
     pub fn follower_command(&self) -> Option<[f64; 2]> {
         let target = self.frontier.as_ref()?.target?;
-        let [v, w] = crate::explore::PathFollower::default().action(self, &target);
+        let [v, w] = crate::follow::PathFollower::default().action(self, &target);
         Some([v as f64, w as f64])
     }
 
     /// The latest observation: each beam's range divided by max range (no return = 1), then the
-    /// frontier features (3, then `frontier_sectors`) when `observation.frontier` is on, then
+    /// three frontier features when `observation.frontier` is on, then
     /// the previous command when `observation.previous_action` is on.
     pub fn observation(&self) -> &[f32] {
         &self.observation
@@ -718,6 +659,22 @@ impl Env {
     /// The configuration.
     pub fn config(&self) -> &SimConfig {
         &self.config
+    }
+}
+
+/// What the path follower and the collision monitor read of the env.
+impl Sensing for Env {
+    fn robot(&self) -> &RobotConfig {
+        &self.config.robot
+    }
+    fn pose(&self) -> &Pose {
+        &self.pose
+    }
+    fn beams(&self) -> &BeamLayout {
+        &self.layout
+    }
+    fn ranges_m(&self) -> &[f64] {
+        &self.ranges_m
     }
 }
 
