@@ -54,25 +54,9 @@ fn the_shipped_configs_parse() {
     assert_eq!(paper, SimConfig::paper());
 }
 
-/// A shipped config, parsed. TODO(integration): configs/ is updated apart from this crate; until
-/// its files drop the lines that set [`sim::config::REMOVED_FIELDS`] (each at its old default),
-/// those lines are left out here. Then this is `SimConfig::from_file(path, OTHERS).unwrap()`.
+/// A shipped config, parsed strictly.
 fn shipped(path: &Path) -> SimConfig {
-    let text = std::fs::read_to_string(path).unwrap();
-    let mut section = String::new();
-    let mut kept = String::new();
-    for line in text.lines() {
-        let trimmed = line.trim();
-        if trimmed.starts_with('[') {
-            section = trimmed.trim_matches(|c| c == '[' || c == ']').to_string();
-        }
-        let key = trimmed.split('=').next().unwrap_or("").trim();
-        if !sim::config::REMOVED_FIELDS.contains(&format!("{section}.{key}").as_str()) {
-            kept.push_str(line);
-            kept.push('\n');
-        }
-    }
-    SimConfig::from_toml_str(&kept, &path.display().to_string(), OTHERS).unwrap()
+    SimConfig::from_file(path, OTHERS).unwrap()
 }
 
 #[test]
