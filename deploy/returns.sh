@@ -25,7 +25,7 @@ else
 fi
 # Every weighted term of [reward] (sim/src/config.rs RewardConfig).
 terms=(k_linear q_angular d_range f_explored collision_penalty explored_bonus step_cost clearance_penalty
-  frontier_progress arc_penalty heading_penalty)
+  frontier_progress arc_penalty)
 out=$(mktemp -d)
 trap 'rm -rf "$out"' EXIT
 # Mean over episodes of the discounted return in <dir>/steps.csv; also the mean metres.
