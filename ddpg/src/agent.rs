@@ -377,15 +377,9 @@ impl Agent {
         }
     }
 
-    /// The behaviour-cloning weight of the next update: `guide_weight`, falling linearly to 0
-    /// over `guide_decay_updates` when that is above 0.
+    /// The behaviour-cloning weight of every update: [`AgentConfig::guide_weight`].
     pub fn guide_weight(&self) -> f32 {
-        let decay = self.config.guide_decay_updates;
-        if decay == 0 {
-            return self.config.guide_weight;
-        }
-        let left = 1.0 - (self.update_count as f64 / decay as f64).min(1.0);
-        self.config.guide_weight * left as f32
+        self.config.guide_weight
     }
 
     /// The guide and its mask, when the behaviour-cloning term is on and `batch` has at least one

@@ -84,9 +84,6 @@ pub struct AgentConfig {
     /// guide) / half range)^2` over the minibatch's guided transitions (TD3+BC's form), the
     /// guide actions coming with the minibatch ([`crate::Minibatch::guide`]).
     pub guide_weight: f32,
-    /// Updates over which `guide_weight` falls linearly to 0, after which the actor loss is the
-    /// paper's again; 0 = the weight stays.
-    pub guide_decay_updates: u64,
     /// Beyond the paper (the Q-filter of Nair et al. 2018): clone the guide only on the rows
     /// where the critic rates the guide's action above the policy's, `Q(s, guide) > Q(s,
     /// mu(s))`, so the guide pulls the actor out of a worse local optimum and never away from a
@@ -128,7 +125,6 @@ impl Default for AgentConfig {
             minibatch_size: 100,
             seed: 0,
             guide_weight: 0.0,
-            guide_decay_updates: 0,
             guide_q_filter: false,
             n_step: 1,
             twin_critics: false,
@@ -273,8 +269,8 @@ impl AgentConfig {
     }
 
     /// A hash of the training settings beyond the network shapes (learning rates, L2, threshold,
-    /// epsilon, gamma, tau, minibatch size, seed, and the guide's weight and decay when the
-    /// weight is above 0, so checkpoints of runs without a guide keep their hash).
+    /// epsilon, gamma, tau, minibatch size, seed, and the guide's weight when it is above 0, so
+    /// checkpoints of runs without a guide keep their hash).
     pub fn training_config_hash(&self) -> u64 {
         let mut hasher = Fnv1a64::new();
         hasher.write_str("ddpg-training-v1");
@@ -291,7 +287,9 @@ impl AgentConfig {
         if self.guide_weight > 0.0 {
             hasher.write_str("guide");
             hasher.write_f32(self.guide_weight);
-            hasher.write_u64(self.guide_decay_updates);
+            // The former `guide_decay_updates` (removed), at its off value 0: kept in the hash
+            // so that checkpoints written before the removal keep theirs and still load.
+            hasher.write_u64(0);
             if self.guide_q_filter {
                 hasher.write_str("guide_q_filter");
             }
@@ -335,15 +333,13 @@ pub struct NoiseConfig {
     pub sigma: f64,
     /// Sigma decay rate, per step: `sigma *= 1 - rate` after each sample (paper: 1e-5).
     pub sigma_decay_rate: f64,
-    /// Sigma floor, in normalised action units: decay stops here (MATLAB default: 0).
-    pub sigma_min: f64,
     /// Seed of the noise random number generator.
     pub seed: u64,
 }
 
 impl Default for NoiseConfig {
     fn default() -> Self {
-        Self { kind: NoiseKind::Ou, mean_attraction: 0.15, sigma: 0.1, sigma_decay_rate: 1e-5, sigma_min: 0.0, seed: 0 }
+        Self { kind: NoiseKind::Ou, mean_attraction: 0.15, sigma: 0.1, sigma_decay_rate: 1e-5, seed: 0 }
     }
 }
 
@@ -363,12 +359,6 @@ impl NoiseConfig {
             "in [0, 1)",
             self.sigma_decay_rate,
         )?;
-        check(
-            self.sigma_min.is_finite() && self.sigma_min >= 0.0 && self.sigma_min <= self.sigma,
-            "noise.sigma_min",
-            "in [0, noise.sigma]",
-            self.sigma_min,
-        )?;
         Ok(())
     }
 
@@ -383,7 +373,9 @@ impl NoiseConfig {
         hasher.write_f64(self.mean_attraction);
         hasher.write_f64(self.sigma);
         hasher.write_f64(self.sigma_decay_rate);
-        hasher.write_f64(self.sigma_min);
+        // The former `sigma_min` (removed), at its off value 0: kept in the hash so that
+        // checkpoints written before the removal keep theirs and still load.
+        hasher.write_f64(0.0);
         hasher.write_u64(self.seed);
         hasher.finish()
     }

@@ -6,8 +6,8 @@
 //! bounds.
 //!
 //! Ornstein-Uhlenbeck, one step per action (discrete form, sample time folded into the constants):
-//! `x <- x + mean_attraction * (0 - x) + sigma * N(0, 1)`, then `sigma <- max(sigma_min,
-//! sigma * (1 - sigma_decay_rate))`.
+//! `x <- x + mean_attraction * (0 - x) + sigma * N(0, 1)`, then `sigma <- sigma * (1 -
+//! sigma_decay_rate)`.
 
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
@@ -112,7 +112,9 @@ impl ExplorationNoise {
             };
             *out = *value as f32;
         }
-        self.sigma = (self.sigma * (1.0 - self.config.sigma_decay_rate)).max(self.config.sigma_min);
+        // `max(0.0)`: the floor of the former `noise.sigma_min` at its off value 0, kept so that
+        // every sigma (a -0.0 included) keeps its bits.
+        self.sigma = (self.sigma * (1.0 - self.config.sigma_decay_rate)).max(0.0);
         self.step_count += 1;
     }
 
@@ -205,8 +207,8 @@ mod tests {
     use super::*;
 
     #[test]
-    fn sigma_decays_to_its_floor() {
-        let config = NoiseConfig { sigma: 0.1, sigma_decay_rate: 0.5, sigma_min: 0.02, ..NoiseConfig::default() };
+    fn sigma_decays_by_its_rate() {
+        let config = NoiseConfig { sigma: 0.1, sigma_decay_rate: 0.5, ..NoiseConfig::default() };
         let mut noise = ExplorationNoise::new(&config, 2, 0);
         let mut out = [0.0; 2];
         noise.sample(&mut out);
@@ -214,7 +216,7 @@ mod tests {
         noise.sample(&mut out);
         assert_eq!(noise.sigma(), 0.025);
         noise.sample(&mut out);
-        assert_eq!(noise.sigma(), 0.02);
+        assert_eq!(noise.sigma(), 0.0125);
     }
 
     #[test]

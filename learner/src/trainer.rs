@@ -525,7 +525,7 @@ impl Trainer {
         if self.minibatch.is_empty() || stop.is_requested() || self.stop_reason().is_some() {
             return Ok(());
         }
-        // decode_batch cleared the guide; past guide_decay_updates there is none to fill.
+        // decode_batch cleared the guide; with guide_weight 0 there is none to fill.
         if let Some(guide) = self.config.guide.as_ref().filter(|_| self.agent.guide_weight() > 0.0) {
             // With the Q-filter the critic, not the path-behind rule, decides where turning
             // towards the path is worth cloning.

@@ -59,6 +59,26 @@ fn out_of_range_values_name_field_and_range() {
         AgentConfig { v_max_m_per_s: -1.0, ..base() },
         "agent.v_max_m_per_s must be finite and greater than agent.v_min_m_per_s, got -1",
     );
-    let noise = NoiseConfig { sigma_min: 0.5, ..NoiseConfig::default() };
-    assert_eq!(noise.validate().unwrap_err().to_string(), "noise.sigma_min must be in [0, noise.sigma], got 0.5");
+}
+
+/// The config hashes that checkpoints and weights frames carry, pinned: a change to what they
+/// feed (a field removed, say) would make every earlier checkpoint refuse to load.
+#[test]
+fn config_hashes_are_pinned() {
+    let paper = AgentConfig::default();
+    assert_eq!(paper.network_config_hash(), 0x675431d79b15283e);
+    assert_eq!(paper.training_config_hash(), 0x18770ea290beb5a3);
+    // configs/default.toml's agent: 55 features, the Q-filtered guide.
+    let guided = AgentConfig {
+        obs_dim: 55,
+        actor_learning_rate: 1e-4,
+        seed: 1,
+        guide_weight: 0.5,
+        guide_q_filter: true,
+        ..AgentConfig::default()
+    };
+    assert_eq!(guided.network_config_hash(), 0x6e665b3fc169a747);
+    assert_eq!(guided.training_config_hash(), 0x4979ee6141b83d2a);
+    assert_eq!(NoiseConfig::default().config_hash(), 0x05de28664ff15d70);
+    assert_eq!(NoiseConfig { seed: 1, ..NoiseConfig::default() }.config_hash(), 0x24d8ef6f5ae0a791);
 }

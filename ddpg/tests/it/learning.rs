@@ -97,8 +97,8 @@ fn the_trained_policy_beats_a_random_policy_on_a_point_reaching_task() {
         seed: 3,
         ..AgentConfig::default()
     };
-    let noise_config =
-        NoiseConfig { sigma: 0.5, sigma_decay_rate: 5e-4, sigma_min: 0.1, seed: 4, ..NoiseConfig::default() };
+    // Sigma ends at 0.5 (1 - 5e-4)^3000 = 0.11 after the 3,000 noisy steps.
+    let noise_config = NoiseConfig { sigma: 0.5, sigma_decay_rate: 5e-4, seed: 4, ..NoiseConfig::default() };
     let mut agent = Agent::new(&config, &noise_config).unwrap();
     let mut rng = ChaCha8Rng::seed_from_u64(5);
     let mut replay = Replay { capacity: 20_000, transitions: Vec::new(), next_slot: 0 };

@@ -376,22 +376,9 @@ fn a_guide_pulls_the_actor_towards_its_actions_and_weight_zero_ignores_it() {
     }
     assert_eq!(parameters(with_guide.actor()), parameters(without.actor()));
 
-    // A decaying weight: 1, 2/3, 1/3 of guide_weight, then 0 and the paper's loss again.
-    let config = AgentConfig { guide_weight: 3.0, guide_decay_updates: 3, ..small_config(4) };
-    let mut agent = Agent::new(&config, &NoiseConfig::default()).unwrap();
-    let batch = guided(&config, 9);
-    for expected in [3.0f32, 2.0, 1.0] {
-        assert!((agent.guide_weight() - expected).abs() < 1e-6, "{} != {expected}", agent.guide_weight());
-        assert!(agent.update(&batch).guide_loss > 0.0);
-    }
-    assert_eq!(agent.guide_weight(), 0.0);
-    assert_eq!(agent.update(&batch).guide_loss, 0.0);
-
-    // The guide is part of the training hash (a resume must not change it), off it is not.
-    let plain = small_config(4);
-    assert_ne!(config.training_config_hash(), plain.training_config_hash());
-    let off = AgentConfig { guide_decay_updates: 5, ..plain.clone() };
-    assert_eq!(off.training_config_hash(), plain.training_config_hash());
+    // The guide is part of the training hash (a resume must not change it).
+    let guided_config = AgentConfig { guide_weight: 3.0, ..small_config(4) };
+    assert_ne!(guided_config.training_config_hash(), small_config(4).training_config_hash());
 }
 
 /// With `n_step` n the Bellman target bootstraps with gamma^n (s' is n steps on); terminal rows
