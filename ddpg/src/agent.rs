@@ -32,6 +32,7 @@ use crate::denormals::FlushDenormals;
 use crate::networks::{Actor, Critic};
 use crate::noise::ExplorationNoise;
 use crate::policy::Policy;
+use crate::readback::read_f32;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, StandardNormal};
@@ -561,11 +562,6 @@ struct BatchTensors {
     guide: Option<(Tensor<2>, Tensor<2>)>,
     /// Importance weights `[len, 1]` (prioritised replay), or `None`: every row weighs 1.
     weight: Option<Tensor<2>>,
-}
-
-/// Read a tensor's values as f32.
-pub(crate) fn read_f32<const D: usize>(tensor: Tensor<D>) -> Vec<f32> {
-    tensor.into_data().try_into_vec::<f32>().expect("network outputs are f32")
 }
 
 /// The gradient threshold (MATLAB's `GradientThreshold` with the "l2norm" method, burn's

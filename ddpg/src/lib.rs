@@ -11,6 +11,7 @@
 //! - [`adam`]: Adam with L2 regularisation fused per parameter, in burn's optimiser framework.
 //! - [`noise`]: [`ExplorationNoise`], Ornstein-Uhlenbeck or Gaussian.
 //! - [`policy`]: [`Policy`], the plain inference path, batch of K observations per call.
+//! - `readback`: tensor values read back into host vectors (the update step's and the policy's).
 //! - [`weights`]: actor weights as a versioned, hashed, checksummed frame.
 //! - [`checkpoint`]: the whole learner state as bytes, for bit-exact resume.
 
@@ -26,6 +27,7 @@ pub mod hash;
 pub mod networks;
 pub mod noise;
 pub mod policy;
+mod readback;
 pub mod weights;
 
 pub use agent::{

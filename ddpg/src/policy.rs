@@ -8,9 +8,9 @@
 
 use burn::module::Module;
 
-use crate::agent::read_f32;
 use crate::config::AgentConfig;
 use crate::networks::Actor;
+use crate::readback::read_f32;
 use crate::weights::{self, WeightsError};
 
 /// One fully connected layer: weights row-major `[input, output]` (burn's layout), biases

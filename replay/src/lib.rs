@@ -8,15 +8,21 @@
 //!   (`replay.priority_exponent` above 0).
 //! - `receive`: the iceoryx2 receive thread.
 //! - [`service`]: the tonic service.
+//! - [`summary`]: [`ReplaySummary`](summary::ReplaySummary), the counters of
+//!   `replay-summary.json`, the logs and the metrics.
 //! - [`metrics`]: the Prometheus metrics (copied from the store's counters).
+//! - `error`: [`ReplayError`].
 //! - [`serve`] / [`run`]: wires them together until the shutdown future completes.
 
+mod error;
+pub use error::ReplayError;
 pub mod metrics;
 pub mod priority;
 mod receive;
 pub use receive::spawn as spawn_receiver;
 pub mod service;
 pub mod store;
+pub mod summary;
 
 use proto::runfile::{RunFile, RunFileError};
 use proto::sections::{ReplaySection, RunSection};
@@ -25,7 +31,8 @@ use std::net::SocketAddr;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use std::time::Duration;
-use store::{ReplayStore, ReplaySummary};
+use store::ReplayStore;
+use summary::ReplaySummary;
 
 /// Period of the one-line stats log.
 const STATS_LOG_PERIOD: Duration = Duration::from_secs(5);
@@ -33,23 +40,6 @@ const STATS_LOG_PERIOD: Duration = Duration::from_secs(5);
 const SHUTDOWN_GRACE: Duration = Duration::from_secs(5);
 /// Name of the summary file written in the run directory at shutdown.
 pub const SUMMARY_FILE: &str = "replay-summary.json";
-
-/// Errors of the replay server.
-#[derive(Debug, Clone, thiserror::Error)]
-pub enum ReplayError {
-    /// A bad config.
-    #[error(transparent)]
-    Config(#[from] RunFileError),
-    /// iceoryx2 refused a node, service or port.
-    #[error("iceoryx2: {0}")]
-    Iceoryx(String),
-    /// Binding or serving gRPC failed.
-    #[error("grpc: {0}")]
-    Grpc(String),
-    /// Files or threads.
-    #[error("io: {0}")]
-    Io(String),
-}
 
 /// What the replay server needs: the `[run]` and `[replay]` sections and where to write.
 #[derive(Debug, Clone)]

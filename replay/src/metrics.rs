@@ -5,7 +5,7 @@
 //! insert and sample paths pay nothing for them. The rate-limiter wait is a histogram observed
 //! by every sampling attempt (0 when it did not wait).
 
-use crate::store::ReplaySummary;
+use crate::summary::ReplaySummary;
 use metrics::{counter, describe_counter, describe_gauge, describe_histogram, gauge, Counter, Gauge, Unit};
 use std::time::Duration;
 

@@ -2,8 +2,8 @@
 //! subscriber on the transition and episode services and a listener on the wake event in a
 //! WaitSet, so the loop sleeps until an actor notifies (or the wait times out).
 
+use crate::error::ReplayError;
 use crate::store::ReplayStore;
-use crate::ReplayError;
 use iceoryx2::prelude::*;
 use proto::sections::{ReplaySection, RunSection};
 use proto::services::{self, Limits};

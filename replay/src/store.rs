@@ -2,6 +2,7 @@
 //! [`ReplayStore`] that the receive thread inserts into and the gRPC samplers draw from.
 
 use crate::priority::{Prioritization, SumTree};
+pub use crate::summary::{ActorTrack, ReplaySummary};
 use proto::records::{end_reason_name, EpisodeSummary, RecordError, Transition, ACTION_DIM};
 use proto::sections::ReplaySection;
 use proto::v1;
@@ -146,51 +147,6 @@ pub struct InsertCount {
     pub rejected_layout: u64,
     /// Records refused for their values (non-finite, flags, obs_dim).
     pub rejected_other: u64,
-}
-
-/// What replay tracks per actor id.
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, serde::Serialize)]
-pub struct ActorTrack {
-    /// The actor id.
-    pub actor_id: u32,
-    /// Transitions accepted from it.
-    pub transitions: u64,
-    /// Highest policy version that acted.
-    pub max_policy_version: u64,
-    /// Sequence number of the last record received.
-    pub last_sequence: u64,
-    /// Records whose sequence was not the previous one plus one.
-    pub sequence_gaps: u64,
-}
-
-/// The counters of the final summary (`replay-summary.json`).
-#[derive(Debug, Clone, PartialEq, serde::Serialize)]
-pub struct ReplaySummary {
-    pub size: u64,
-    pub capacity: u64,
-    pub inserts_total: u64,
-    pub rejected_layout_total: u64,
-    pub rejected_non_finite_total: u64,
-    pub rejected_obs_dim_total: u64,
-    pub samples_total: u64,
-    pub batches_total: u64,
-    pub rate_limit_wait_s_total: f64,
-    pub episodes_total: u64,
-    pub episodes_rejected_total: u64,
-    pub episodes_dropped_total: u64,
-    pub sequence_gaps_total: u64,
-    /// Sequence numbers of a tracked actor never stored (overwritten in shared memory before
-    /// replay read them, or refused by the record check).
-    pub transitions_lost_total: u64,
-    /// Times a tracked actor's sequence went back (the actor process restarted).
-    pub actor_restarts_total: u64,
-    pub actors_untracked_total: u64,
-    /// Prioritised replay: priorities set from the learner's TD errors.
-    pub priority_updates_total: u64,
-    /// Prioritised replay: TD errors for keys no longer held (overwritten) or never issued.
-    pub priority_updates_stale_total: u64,
-    pub obs_dim: u32,
-    pub actors: Vec<ActorTrack>,
 }
 
 /// Prioritised replay's state: one leaf per ring slot.
