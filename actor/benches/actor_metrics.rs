@@ -28,6 +28,7 @@ use actor::config::ActorConfig;
 use actor::metrics::ActorMetrics;
 use actor::recordings::{Recordings, RECORDED_ENV};
 use actor::{end_code, episode_seed};
+use benchkit::{fixed, median, print, thread_cpu_s};
 use ddpg::{ExplorationNoise, Policy};
 use metrics_exporter_prometheus::{Matcher, PrometheusBuilder};
 use proto::records::{self, Transition};
@@ -36,19 +37,6 @@ use std::path::Path;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
-
-/// CPU time of the calling thread, seconds.
-fn thread_cpu_s() -> f64 {
-    let mut t = libc::timespec { tv_sec: 0, tv_nsec: 0 };
-    // SAFETY: clock_gettime writes into the timespec we own.
-    unsafe { libc::clock_gettime(libc::CLOCK_THREAD_CPUTIME_ID, &mut t) };
-    t.tv_sec as f64 + t.tv_nsec as f64 * 1e-9
-}
-
-fn median(mut values: Vec<f64>) -> f64 {
-    values.sort_by(|a, b| a.partial_cmp(b).unwrap());
-    values[values.len() / 2]
-}
 
 /// Episode recordings of a variant and the id of env 0's next episode (run on across
 /// repetitions).
@@ -268,12 +256,12 @@ fn main() {
         let cpu_rates = rate(&runs[v], false);
         let spread: Vec<String> = cpu_rates.iter().map(|r| format!("{r:.0}")).collect();
         println!("# {name}: env steps per CPU-second by repetition: {}", spread.join(" "));
-        println!("BENCH actor_env_steps_per_cpu_s_{name} {:.0}", median(cpu_rates));
-        println!("BENCH actor_env_steps_per_wall_s_{name} {:.0}", median(rate(&runs[v], true)));
+        print(format_args!("actor_env_steps_per_cpu_s_{name}"), fixed(median(cpu_rates), 0));
+        print(format_args!("actor_env_steps_per_wall_s_{name}"), fixed(median(rate(&runs[v], true)), 0));
         if v > 0 {
-            println!("BENCH actor_metrics_ratio_cpu_{name}_vs_off {:.4}", paired(v, false));
-            println!("BENCH actor_metrics_ratio_wall_{name}_vs_off {:.4}", paired(v, true));
-            println!("BENCH actor_metrics_ratio_cpu_total_{name}_vs_off {:.4}", total_rate(v) / total_rate(0));
+            print(format_args!("actor_metrics_ratio_cpu_{name}_vs_off"), fixed(paired(v, false), 4));
+            print(format_args!("actor_metrics_ratio_wall_{name}_vs_off"), fixed(paired(v, true), 4));
+            print(format_args!("actor_metrics_ratio_cpu_total_{name}_vs_off"), fixed(total_rate(v) / total_rate(0), 4));
         }
     }
     // The calls alone, timed in a tight loop: what one tick and one episode end add.
@@ -288,8 +276,8 @@ fn main() {
     let on_tick_ns = per_call_ns(&|i| prometheus_metrics.on_tick(4, 4, i % 2, 0));
     let on_episode_ns = per_call_ns(&|i| prometheus_metrics.on_episode(records::END_STEP_LIMIT, i as f64, 0.5));
     let tick_ns = 1e9 * k as f64 / median(rate(&runs[0], false));
-    println!("BENCH actor_metrics_on_tick_ns {on_tick_ns:.1}");
-    println!("BENCH actor_metrics_on_episode_ns {on_episode_ns:.1}");
+    print("actor_metrics_on_tick_ns", fixed(on_tick_ns, 1));
+    print("actor_metrics_on_episode_ns", fixed(on_episode_ns, 1));
     println!(
         "# one tick takes {tick_ns:.0} ns of CPU; its metric calls {on_tick_ns:.1} ns ({:.3} %), an episode end's {on_episode_ns:.1} ns",
         100.0 * on_tick_ns / tick_ns

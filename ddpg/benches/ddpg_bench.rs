@@ -34,33 +34,19 @@ static GLOBAL: mimalloc::MiMalloc = mimalloc::MiMalloc;
 use std::hint::black_box;
 use std::time::Instant;
 
+use benchkit::{fixed, median, print, thread_cpu_s};
 use ddpg::{Agent, AgentConfig, Minibatch, NoiseConfig};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
 const REPETITIONS: usize = 7;
 
-/// CPU time this thread has run, in seconds (Linux `/proc/thread-self/schedstat`), or None
-/// elsewhere. On a shared machine it excludes the time spent waiting for a core.
-fn thread_cpu_time_s() -> Option<f64> {
-    let text = std::fs::read_to_string("/proc/thread-self/schedstat").ok()?;
-    let run_time_ns: f64 = text.split_whitespace().next()?.parse().ok()?;
-    Some(run_time_ns * 1e-9)
-}
-
-/// Wall and CPU seconds of `work`.
-fn timed(work: impl FnOnce()) -> (f64, Option<f64>) {
-    let cpu_start = thread_cpu_time_s();
+/// Wall and thread-CPU seconds of `work`.
+fn timed(work: impl FnOnce()) -> (f64, f64) {
+    let cpu_start = thread_cpu_s();
     let start = Instant::now();
     work();
-    let wall = start.elapsed().as_secs_f64();
-    let cpu = thread_cpu_time_s().zip(cpu_start).map(|(end, start)| end - start);
-    (wall, cpu)
-}
-
-fn median(mut values: Vec<f64>) -> f64 {
-    values.sort_by(f64::total_cmp);
-    values[values.len() / 2]
+    (start.elapsed().as_secs_f64(), thread_cpu_s() - cpu_start)
 }
 
 fn random_minibatch(config: &AgentConfig, rng: &mut ChaCha8Rng) -> Minibatch {
@@ -76,14 +62,14 @@ fn random_minibatch(config: &AgentConfig, rng: &mut ChaCha8Rng) -> Minibatch {
 }
 
 /// Median updates per second over the repetitions, by wall time and by thread CPU time.
-fn updates_per_s(config: &AgentConfig, updates_per_repetition: usize) -> (f64, Option<f64>) {
+fn updates_per_s(config: &AgentConfig, updates_per_repetition: usize) -> (f64, f64) {
     let mut agent = Agent::new(config, &NoiseConfig::default()).unwrap();
     let mut rng = ChaCha8Rng::seed_from_u64(1);
     let batches: Vec<Minibatch> = (0..16).map(|_| random_minibatch(config, &mut rng)).collect();
     for batch in batches.iter().take(8) {
         black_box(agent.update(batch));
     }
-    let (walls, cpus): (Vec<f64>, Vec<Option<f64>>) = (0..REPETITIONS)
+    let (walls, cpus): (Vec<f64>, Vec<f64>) = (0..REPETITIONS)
         .map(|_| {
             timed(|| {
                 for index in 0..updates_per_repetition {
@@ -93,15 +79,12 @@ fn updates_per_s(config: &AgentConfig, updates_per_repetition: usize) -> (f64, O
         })
         .unzip();
     let rate = |seconds: f64| updates_per_repetition as f64 / seconds;
-    let cpu = cpus.into_iter().collect::<Option<Vec<f64>>>().map(|cpus| rate(median(cpus)));
-    (rate(median(walls)), cpu)
+    (rate(median(walls)), rate(median(cpus)))
 }
 
-fn print_rate(name: &str, (wall, cpu): (f64, Option<f64>)) {
-    println!("BENCH {name} {wall:.0}");
-    if let Some(cpu) = cpu {
-        println!("BENCH {name}_by_cpu_time {cpu:.0}");
-    }
+fn print_rate(name: &str, (wall, cpu): (f64, f64)) {
+    print(name, fixed(wall, 0));
+    print(format_args!("{name}_by_cpu_time"), fixed(cpu, 0));
 }
 
 /// Median microseconds per phase of the update: (critic step, actor step, soft update).
@@ -185,17 +168,17 @@ fn main() {
     }
     if wanted("update_phase_us_paper") {
         let [critic, actor, soft] = update_phases_us(&paper, 1000);
-        println!("BENCH update_phase_us_paper_critic_step {critic:.1}");
-        println!("BENCH update_phase_us_paper_actor_step {actor:.1}");
-        println!("BENCH update_phase_us_paper_soft_update {soft:.1}");
+        print("update_phase_us_paper_critic_step", fixed(critic, 1));
+        print("update_phase_us_paper_actor_step", fixed(actor, 1));
+        print("update_phase_us_paper_soft_update", fixed(soft, 1));
     }
     if wanted("policy_infer_us_batch1") {
-        println!("BENCH policy_infer_us_batch1 {:.3}", policy_infer_us(&paper, 1));
+        print("policy_infer_us_batch1", fixed(policy_infer_us(&paper, 1), 3));
     }
     if wanted("policy_infer_us_batch16") {
-        println!("BENCH policy_infer_us_batch16 {:.3}", policy_infer_us(&paper, 16));
+        print("policy_infer_us_batch16", fixed(policy_infer_us(&paper, 16), 3));
     }
     if wanted("burn_actor_infer_us_batch1") {
-        println!("BENCH burn_actor_infer_us_batch1 {:.3}", burn_actor_infer_us(&paper));
+        print("burn_actor_infer_us_batch1", fixed(burn_actor_infer_us(&paper), 3));
     }
 }

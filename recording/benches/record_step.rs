@@ -6,37 +6,11 @@
 //!
 //! Run: `cargo bench -p recording --bench record_step`
 
+use benchkit::{fixed, median, print, thread_cpu_s, wander};
 use recording::{EpisodeMeta, EpisodeRecorder, RecorderConfig};
 use sim::config::SimConfig;
 use sim::env::{Env, Start};
 use std::time::Instant;
-
-/// A cheap deterministic wanderer: forward, turning away from the nearer side.
-fn wander(obs: &[f32], tick: u64) -> [f32; 2] {
-    let half = obs.len() / 2;
-    let right: f32 = obs[..half].iter().sum();
-    let left: f32 = obs[half..].iter().sum();
-    let front = obs[half - 3..half + 3].iter().copied().fold(1.0, f32::min);
-    let jitter = ((tick.wrapping_mul(2654435761) >> 7) % 100) as f32 / 100.0 - 0.5;
-    let w = if left > right { 0.4 } else { -0.4 };
-    if front < 0.15 {
-        [0.0, w]
-    } else {
-        [0.4, 0.3 * w * (1.0 - front) + 0.2 * jitter]
-    }
-}
-
-fn thread_cpu_s() -> f64 {
-    let mut t = libc::timespec { tv_sec: 0, tv_nsec: 0 };
-    // SAFETY: clock_gettime writes into the timespec we own.
-    unsafe { libc::clock_gettime(libc::CLOCK_THREAD_CPUTIME_ID, &mut t) };
-    t.tv_sec as f64 + t.tv_nsec as f64 * 1e-9
-}
-
-fn median(mut values: Vec<f64>) -> f64 {
-    values.sort_by(|a, b| a.partial_cmp(b).unwrap());
-    values[values.len() / 2]
-}
 
 /// Per-step and per-episode costs of one configuration.
 #[derive(Default)]
@@ -119,22 +93,22 @@ fn main() {
         let recorded_cpu = pick(&recorded, |r| r.cpu_us_per_step);
         let extra_cpu = recorded_cpu - plain_cpu;
         let name = format!("grid_every_{grid_every_steps}");
-        println!("BENCH {name}.sim_step_cpu_us {plain_cpu:.2}");
-        println!("BENCH {name}.recorded_step_cpu_us {recorded_cpu:.2}");
-        println!("BENCH {name}.recording_cpu_us_per_step {extra_cpu:.2}");
-        println!("BENCH {name}.sim_step_wall_us {:.2}", pick(&plain, |r| r.wall_us_per_step));
-        println!("BENCH {name}.recorded_step_wall_us {:.2}", pick(&recorded, |r| r.wall_us_per_step));
-        println!("BENCH {name}.create_cpu_us {:.0}", pick(&recorded, |r| r.create_cpu_us));
-        println!("BENCH {name}.finish_cpu_us {:.0}", pick(&recorded, |r| r.finish_cpu_us));
-        println!("BENCH {name}.finish_wall_us {:.0}", pick(&recorded, |r| r.finish_wall_us));
-        println!("BENCH {name}.file_bytes_per_episode {}", recorded[0].bytes_per_episode);
-        println!("BENCH {name}.steps_per_episode {}", recorded[0].steps_per_episode);
+        print(format_args!("{name}.sim_step_cpu_us"), fixed(plain_cpu, 2));
+        print(format_args!("{name}.recorded_step_cpu_us"), fixed(recorded_cpu, 2));
+        print(format_args!("{name}.recording_cpu_us_per_step"), fixed(extra_cpu, 2));
+        print(format_args!("{name}.sim_step_wall_us"), fixed(pick(&plain, |r| r.wall_us_per_step), 2));
+        print(format_args!("{name}.recorded_step_wall_us"), fixed(pick(&recorded, |r| r.wall_us_per_step), 2));
+        print(format_args!("{name}.create_cpu_us"), fixed(pick(&recorded, |r| r.create_cpu_us), 0));
+        print(format_args!("{name}.finish_cpu_us"), fixed(pick(&recorded, |r| r.finish_cpu_us), 0));
+        print(format_args!("{name}.finish_wall_us"), fixed(pick(&recorded, |r| r.finish_wall_us), 0));
+        print(format_args!("{name}.file_bytes_per_episode"), recorded[0].bytes_per_episode);
+        print(format_args!("{name}.steps_per_episode"), recorded[0].steps_per_episode);
         // An actor records one episode in `every` of env 0 among its `envs` envs: that share of
         // its steps pays `extra_cpu`. Against sim steps alone (the actor's steps also carry the
         // policy and publishing), so an upper bound.
         for (envs, every) in [(4, 20), (4, 10), (1, 1)] {
             let percent = 100.0 * extra_cpu / plain_cpu / (envs * every) as f64;
-            println!("BENCH {name}.actor_cost_percent_envs_{envs}_every_{every} {percent:.2}");
+            print(format_args!("{name}.actor_cost_percent_envs_{envs}_every_{every}"), fixed(percent, 2));
         }
     }
     let _ = std::fs::remove_dir_all(&dir);

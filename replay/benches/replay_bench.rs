@@ -16,6 +16,7 @@
 //!
 //! Run: `cargo bench -p replay --bench replay_bench` (or `--profile dev` for a quicker build).
 
+use benchkit::{fixed, median, print};
 use iceoryx2::prelude::*;
 use proto::records::{Transition, FLAG_TERMINAL};
 use proto::sections::{ReplaySection, RunSection};
@@ -42,11 +43,6 @@ fn record(i: u64) -> Transition {
         t.next_obs[j] = j as f32 + 0.5;
     }
     t
-}
-
-fn median(mut values: Vec<f64>) -> f64 {
-    values.sort_by(|a, b| a.partial_cmp(b).unwrap());
-    values[values.len() / 2]
 }
 
 fn section() -> ReplaySection {
@@ -315,24 +311,24 @@ fn main() {
     }
     let records: Vec<Transition> = (0..200_000u64).map(record).collect();
     let direct = store_insert(&records);
-    println!("BENCH insert_store_direct_transitions_per_s {direct:.0}");
+    print("insert_store_direct_transitions_per_s", fixed(direct, 0));
     let pairs = store_uniform_vs_prioritized(&records);
     let column = |i: usize| median(pairs.iter().map(|r| r[i]).collect());
     let ratio = |a: usize, b: usize| median(pairs.iter().map(|r| r[a] / r[b]).collect());
     // Fresh stores (first touch of the ring's pages), so compare these two with each other.
-    println!("BENCH insert_store_fresh_uniform_transitions_per_s {:.0}", column(0));
-    println!("BENCH insert_store_fresh_prioritized_transitions_per_s {:.0}", column(1));
-    println!("BENCH insert_store_prioritized_over_uniform_ratio {:.2}", ratio(1, 0));
-    println!("BENCH sample_store_uniform_rows_per_s {:.0}", column(2));
-    println!("BENCH sample_and_update_store_prioritized_rows_per_s {:.0}", column(3));
-    println!("BENCH sample_store_prioritized_over_uniform_ratio {:.2}", ratio(3, 2));
+    print("insert_store_fresh_uniform_transitions_per_s", fixed(column(0), 0));
+    print("insert_store_fresh_prioritized_transitions_per_s", fixed(column(1), 0));
+    print("insert_store_prioritized_over_uniform_ratio", fixed(ratio(1, 0), 2));
+    print("sample_store_uniform_rows_per_s", fixed(column(2), 0));
+    print("sample_and_update_store_prioritized_rows_per_s", fixed(column(3), 0));
+    print("sample_store_prioritized_over_uniform_ratio", fixed(ratio(3, 2), 2));
     let iceoryx2 = iceoryx2_insert(&records);
     let runtime = tokio::runtime::Builder::new_multi_thread().enable_all().build().unwrap();
     let (sample, grpc_insert) = runtime.block_on(grpc_benches(&records));
-    println!("BENCH sample_grpc_transitions_per_s {sample:.0}");
-    println!("BENCH insert_iceoryx2_transitions_per_s {iceoryx2:.0}");
-    println!("BENCH insert_grpc_transitions_per_s {grpc_insert:.0}");
-    println!("BENCH insert_iceoryx2_over_grpc_ratio {:.1}", iceoryx2 / grpc_insert);
+    print("sample_grpc_transitions_per_s", fixed(sample, 0));
+    print("insert_iceoryx2_transitions_per_s", fixed(iceoryx2, 0));
+    print("insert_grpc_transitions_per_s", fixed(grpc_insert, 0));
+    print("insert_iceoryx2_over_grpc_ratio", fixed(iceoryx2 / grpc_insert, 1));
     for processes in [1, 2] {
         let mut rates = Vec::new();
         let mut shares = Vec::new();
@@ -341,7 +337,7 @@ fn main() {
             rates.push(rate);
             shares.push(share);
         }
-        println!("BENCH insert_iceoryx2_processes{processes}_transitions_per_s {:.0}", median(rates));
+        print(format_args!("insert_iceoryx2_processes{processes}_transitions_per_s"), fixed(median(rates), 0));
         println!("INFO  processes{processes}: share of published records stored {:.3}", median(shares));
     }
 }

@@ -10,6 +10,7 @@
 //!
 //! Run: `cargo bench -p sim --bench sim_step`
 
+use benchkit::{fixed, median, print, thread_cpu_s, wander};
 use sim::config::SimConfig;
 use sim::env::{BatchEnv, Env, Start};
 use sim::maps;
@@ -36,35 +37,6 @@ unsafe impl GlobalAlloc for CountingAllocator {
 
 #[global_allocator]
 static GLOBAL: CountingAllocator = CountingAllocator;
-
-/// A cheap deterministic wanderer: forward, turning away from the nearer side.
-fn wander(obs: &[f32], tick: u64) -> [f32; 2] {
-    let half = obs.len() / 2;
-    let right: f32 = obs[..half].iter().sum();
-    let left: f32 = obs[half..].iter().sum();
-    let front = obs[half - 3..half + 3].iter().copied().fold(1.0, f32::min);
-    let jitter = ((tick.wrapping_mul(2654435761) >> 7) % 100) as f32 / 100.0 - 0.5;
-    let w = if left > right { 0.4 } else { -0.4 };
-    if front < 0.15 {
-        [0.0, w]
-    } else {
-        [0.4, 0.3 * w * (1.0 - front) + 0.2 * jitter]
-    }
-}
-
-/// CPU time of the calling thread, seconds: a rate per CPU-second does not suffer from other
-/// processes sharing the machine (wall time is printed beside it).
-fn thread_cpu_s() -> f64 {
-    let mut t = libc::timespec { tv_sec: 0, tv_nsec: 0 };
-    // SAFETY: clock_gettime writes into the timespec we own.
-    unsafe { libc::clock_gettime(libc::CLOCK_THREAD_CPUTIME_ID, &mut t) };
-    t.tv_sec as f64 + t.tv_nsec as f64 * 1e-9
-}
-
-fn median(mut values: Vec<f64>) -> f64 {
-    values.sort_by(|a, b| a.partial_cmp(b).unwrap());
-    values[values.len() / 2]
-}
 
 /// Steps one env for `steps` steps (resetting at episode ends); returns (steps per CPU second,
 /// steps per wall second, allocations made inside `step`, resets).
@@ -106,9 +78,9 @@ fn bench_single(name: &str, config: &SimConfig, steps: u64, repetitions: usize) 
         resets += r;
     }
     let total = steps * repetitions as u64;
-    println!("BENCH {name}_per_s {:.0}", median(rates));
-    println!("BENCH {name}_per_wall_s {:.0}", median(wall_rates));
-    println!("BENCH {name}_allocations_per_step {}", allocations as f64 / total as f64);
+    print(format_args!("{name}_per_s"), fixed(median(rates), 0));
+    print(format_args!("{name}_per_wall_s"), fixed(median(wall_rates), 0));
+    print(format_args!("{name}_allocations_per_step"), allocations as f64 / total as f64);
     println!("INFO  {name}: {total} steps, {resets} resets (reset time included)");
 }
 
@@ -145,7 +117,7 @@ fn bench_batch(config: &SimConfig, k: usize, threads: usize, ticks: u64, repetit
             rates.push((ticks * k as u64) as f64 / start.elapsed().as_secs_f64());
         }
     }
-    println!("BENCH sim_batch_k{k}_threads{threads}_env_steps_per_s {:.0}", median(rates));
+    print(format_args!("sim_batch_k{k}_threads{threads}_env_steps_per_s"), fixed(median(rates), 0));
 }
 
 fn main() {
