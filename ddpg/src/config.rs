@@ -317,6 +317,25 @@ pub enum NoiseKind {
     Gaussian,
 }
 
+impl NoiseKind {
+    /// The kind's number in the noise state bytes and the noise-config hash: OU 0, Gaussian 1.
+    pub(crate) fn code(self) -> u8 {
+        match self {
+            NoiseKind::Ou => 0,
+            NoiseKind::Gaussian => 1,
+        }
+    }
+
+    /// The kind of [`code`](Self::code) `code`, or `None`.
+    pub(crate) fn from_code(code: u8) -> Option<Self> {
+        match code {
+            0 => Some(NoiseKind::Ou),
+            1 => Some(NoiseKind::Gaussian),
+            _ => None,
+        }
+    }
+}
+
 /// Exploration noise added to the actor's actions while collecting experience.
 ///
 /// Noise is in normalised action units: a value of 1 is half the action range of that
@@ -366,10 +385,7 @@ impl NoiseConfig {
     pub fn config_hash(&self) -> u64 {
         let mut hasher = Fnv1a64::new();
         hasher.write_str("ddpg-noise-v1");
-        hasher.write_u64(match self.kind {
-            NoiseKind::Ou => 0,
-            NoiseKind::Gaussian => 1,
-        });
+        hasher.write_u64(u64::from(self.kind.code()));
         hasher.write_f64(self.mean_attraction);
         hasher.write_f64(self.sigma);
         hasher.write_f64(self.sigma_decay_rate);

@@ -134,7 +134,7 @@ impl ExplorationNoise {
     /// The exact state (process values, sigma, counter, generator position) as bytes.
     pub fn to_bytes(&self) -> Vec<u8> {
         let mut bytes = Vec::with_capacity(64 + 8 * self.state.len());
-        bytes.push(kind_byte(self.config.kind));
+        bytes.push(self.config.kind.code());
         bytes.extend_from_slice(&(self.state.len() as u32).to_le_bytes());
         for value in &self.state {
             bytes.extend_from_slice(&value.to_bits().to_le_bytes());
@@ -151,11 +151,8 @@ impl ExplorationNoise {
     /// same config and action length. On error `self` is unchanged.
     pub fn load_bytes(&mut self, bytes: &[u8]) -> Result<(), NoiseStateError> {
         let mut reader = ByteReader::new(bytes);
-        let kind = match reader.u8()? {
-            0 => NoiseKind::Ou,
-            1 => NoiseKind::Gaussian,
-            other => return Err(NoiseStateError::UnknownKind(other)),
-        };
+        let code = reader.u8()?;
+        let kind = NoiseKind::from_code(code).ok_or(NoiseStateError::UnknownKind(code))?;
         let action_dim = reader.u32()? as usize;
         if kind != self.config.kind || action_dim != self.state.len() {
             return Err(NoiseStateError::Mismatch {
@@ -192,13 +189,6 @@ impl ExplorationNoise {
         self.step_count = step_count;
         self.rng = rng;
         Ok(())
-    }
-}
-
-fn kind_byte(kind: NoiseKind) -> u8 {
-    match kind {
-        NoiseKind::Ou => 0,
-        NoiseKind::Gaussian => 1,
     }
 }
 

@@ -59,17 +59,17 @@ impl<T: Copy> Ring<T> {
     /// Appends a slice in order (as many `push`es, with bulk copies).
     pub fn extend_from_slice(&mut self, mut items: &[T]) {
         while !items.is_empty() {
-            if self.items.len() < self.capacity {
+            let take = if self.items.len() < self.capacity {
                 let take = items.len().min(self.capacity - self.items.len());
                 self.items.extend_from_slice(&items[..take]);
-                self.next = (self.next + take) % self.capacity;
-                items = &items[take..];
+                take
             } else {
                 let take = items.len().min(self.capacity - self.next);
                 self.items[self.next..self.next + take].copy_from_slice(&items[..take]);
-                self.next = (self.next + take) % self.capacity;
-                items = &items[take..];
-            }
+                take
+            };
+            self.next = (self.next + take) % self.capacity;
+            items = &items[take..];
         }
         assert!(self.items.len() <= self.capacity);
     }
@@ -186,6 +186,15 @@ struct State {
     sequence_gaps_total: u64,
     transitions_lost_total: u64,
     actor_restarts_total: u64,
+}
+
+impl State {
+    /// The per-actor tracks, by actor id.
+    fn actors_by_id(&self) -> Vec<ActorTrack> {
+        let mut actors: Vec<ActorTrack> = self.actors.values().copied().collect();
+        actors.sort_by_key(|a| a.actor_id);
+        actors
+    }
 }
 
 /// The replay memory shared by the receive thread, the gRPC insert path and the samplers.
@@ -639,9 +648,9 @@ impl ReplayStore {
     /// The counters as the `Stats` RPC answers them.
     pub fn stats(&self) -> v1::ReplayStats {
         let state = self.lock();
-        let mut actors: Vec<v1::ActorSeen> = state
-            .actors
-            .values()
+        let actors = state
+            .actors_by_id()
+            .into_iter()
             .map(|a| v1::ActorSeen {
                 actor_id: a.actor_id,
                 transitions: a.transitions,
@@ -649,7 +658,6 @@ impl ReplayStore {
                 last_sequence: a.last_sequence,
             })
             .collect();
-        actors.sort_by_key(|a| a.actor_id);
         v1::ReplayStats {
             size: state.ring.len() as u64,
             capacity: state.ring.capacity() as u64,
@@ -666,8 +674,7 @@ impl ReplayStore {
     /// Every counter, for `replay-summary.json` and the logs.
     pub fn summary(&self) -> ReplaySummary {
         let state = self.lock();
-        let mut actors: Vec<ActorTrack> = state.actors.values().copied().collect();
-        actors.sort_by_key(|a| a.actor_id);
+        let actors = state.actors_by_id();
         ReplaySummary {
             size: state.ring.len() as u64,
             capacity: state.ring.capacity() as u64,
