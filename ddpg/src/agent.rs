@@ -32,6 +32,7 @@ use crate::denormals::FlushDenormals;
 use crate::networks::{Actor, Critic};
 use crate::noise::ExplorationNoise;
 use crate::policy::Policy;
+use crate::readback::read_f32;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, StandardNormal};
@@ -377,15 +378,9 @@ impl Agent {
         }
     }
 
-    /// The behaviour-cloning weight of the next update: `guide_weight`, falling linearly to 0
-    /// over `guide_decay_updates` when that is above 0.
+    /// The behaviour-cloning weight of every update: [`AgentConfig::guide_weight`].
     pub fn guide_weight(&self) -> f32 {
-        let decay = self.config.guide_decay_updates;
-        if decay == 0 {
-            return self.config.guide_weight;
-        }
-        let left = 1.0 - (self.update_count as f64 / decay as f64).min(1.0);
-        self.config.guide_weight * left as f32
+        self.config.guide_weight
     }
 
     /// The guide and its mask, when the behaviour-cloning term is on and `batch` has at least one
@@ -567,11 +562,6 @@ struct BatchTensors {
     guide: Option<(Tensor<2>, Tensor<2>)>,
     /// Importance weights `[len, 1]` (prioritised replay), or `None`: every row weighs 1.
     weight: Option<Tensor<2>>,
-}
-
-/// Read a tensor's values as f32.
-pub(crate) fn read_f32<const D: usize>(tensor: Tensor<D>) -> Vec<f32> {
-    tensor.into_data().try_into_vec::<f32>().expect("network outputs are f32")
 }
 
 /// The gradient threshold (MATLAB's `GradientThreshold` with the "l2norm" method, burn's

@@ -2,6 +2,7 @@
 //! [`ReplayStore`] that the receive thread inserts into and the gRPC samplers draw from.
 
 use crate::priority::{Prioritization, SumTree};
+pub use crate::summary::{ActorTrack, ReplaySummary};
 use proto::records::{end_reason_name, EpisodeSummary, RecordError, Transition, ACTION_DIM};
 use proto::sections::ReplaySection;
 use proto::v1;
@@ -58,17 +59,17 @@ impl<T: Copy> Ring<T> {
     /// Appends a slice in order (as many `push`es, with bulk copies).
     pub fn extend_from_slice(&mut self, mut items: &[T]) {
         while !items.is_empty() {
-            if self.items.len() < self.capacity {
+            let take = if self.items.len() < self.capacity {
                 let take = items.len().min(self.capacity - self.items.len());
                 self.items.extend_from_slice(&items[..take]);
-                self.next = (self.next + take) % self.capacity;
-                items = &items[take..];
+                take
             } else {
                 let take = items.len().min(self.capacity - self.next);
                 self.items[self.next..self.next + take].copy_from_slice(&items[..take]);
-                self.next = (self.next + take) % self.capacity;
-                items = &items[take..];
-            }
+                take
+            };
+            self.next = (self.next + take) % self.capacity;
+            items = &items[take..];
         }
         assert!(self.items.len() <= self.capacity);
     }
@@ -148,51 +149,6 @@ pub struct InsertCount {
     pub rejected_other: u64,
 }
 
-/// What replay tracks per actor id.
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, serde::Serialize)]
-pub struct ActorTrack {
-    /// The actor id.
-    pub actor_id: u32,
-    /// Transitions accepted from it.
-    pub transitions: u64,
-    /// Highest policy version that acted.
-    pub max_policy_version: u64,
-    /// Sequence number of the last record received.
-    pub last_sequence: u64,
-    /// Records whose sequence was not the previous one plus one.
-    pub sequence_gaps: u64,
-}
-
-/// The counters of the final summary (`replay-summary.json`).
-#[derive(Debug, Clone, PartialEq, serde::Serialize)]
-pub struct ReplaySummary {
-    pub size: u64,
-    pub capacity: u64,
-    pub inserts_total: u64,
-    pub rejected_layout_total: u64,
-    pub rejected_non_finite_total: u64,
-    pub rejected_obs_dim_total: u64,
-    pub samples_total: u64,
-    pub batches_total: u64,
-    pub rate_limit_wait_s_total: f64,
-    pub episodes_total: u64,
-    pub episodes_rejected_total: u64,
-    pub episodes_dropped_total: u64,
-    pub sequence_gaps_total: u64,
-    /// Sequence numbers of a tracked actor never stored (overwritten in shared memory before
-    /// replay read them, or refused by the record check).
-    pub transitions_lost_total: u64,
-    /// Times a tracked actor's sequence went back (the actor process restarted).
-    pub actor_restarts_total: u64,
-    pub actors_untracked_total: u64,
-    /// Prioritised replay: priorities set from the learner's TD errors.
-    pub priority_updates_total: u64,
-    /// Prioritised replay: TD errors for keys no longer held (overwritten) or never issued.
-    pub priority_updates_stale_total: u64,
-    pub obs_dim: u32,
-    pub actors: Vec<ActorTrack>,
-}
-
 /// Prioritised replay's state: one leaf per ring slot.
 struct Priorities {
     tree: SumTree,
@@ -230,6 +186,15 @@ struct State {
     sequence_gaps_total: u64,
     transitions_lost_total: u64,
     actor_restarts_total: u64,
+}
+
+impl State {
+    /// The per-actor tracks, by actor id.
+    fn actors_by_id(&self) -> Vec<ActorTrack> {
+        let mut actors: Vec<ActorTrack> = self.actors.values().copied().collect();
+        actors.sort_by_key(|a| a.actor_id);
+        actors
+    }
 }
 
 /// The replay memory shared by the receive thread, the gRPC insert path and the samplers.
@@ -683,9 +648,9 @@ impl ReplayStore {
     /// The counters as the `Stats` RPC answers them.
     pub fn stats(&self) -> v1::ReplayStats {
         let state = self.lock();
-        let mut actors: Vec<v1::ActorSeen> = state
-            .actors
-            .values()
+        let actors = state
+            .actors_by_id()
+            .into_iter()
             .map(|a| v1::ActorSeen {
                 actor_id: a.actor_id,
                 transitions: a.transitions,
@@ -693,7 +658,6 @@ impl ReplayStore {
                 last_sequence: a.last_sequence,
             })
             .collect();
-        actors.sort_by_key(|a| a.actor_id);
         v1::ReplayStats {
             size: state.ring.len() as u64,
             capacity: state.ring.capacity() as u64,
@@ -710,8 +674,7 @@ impl ReplayStore {
     /// Every counter, for `replay-summary.json` and the logs.
     pub fn summary(&self) -> ReplaySummary {
         let state = self.lock();
-        let mut actors: Vec<ActorTrack> = state.actors.values().copied().collect();
-        actors.sort_by_key(|a| a.actor_id);
+        let actors = state.actors_by_id();
         ReplaySummary {
             size: state.ring.len() as u64,
             capacity: state.ring.capacity() as u64,
