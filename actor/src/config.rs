@@ -1,10 +1,10 @@
-//! The actor's view of the run file: `[run]`, `[actor]`, `[replay]` (service sizes), `[agent]`,
-//! `[noise]` and the simulator sections, checked against each other.
+//! The actor's view of the run file: the whole file loaded and checked by [`run::RunConfig`]
+//! (`[run]`, `[actor]`, `[replay]` for the service sizes, `[agent]`, `[noise]`, the simulator
+//! sections), then this actor's own rules: its id and its metrics port.
 
-use anyhow::{bail, Result};
 use ddpg::{AgentConfig, NoiseConfig};
-use proto::runfile::RunFile;
 use proto::sections::{ActorSection, ReplaySection, RunSection};
+use run::{ConfigError, RunConfig};
 use sim::config::SimConfig;
 use std::path::{Path, PathBuf};
 
@@ -29,50 +29,24 @@ pub struct ActorConfig {
     pub base_dir: PathBuf,
 }
 
-/// Checks that the agent's observation and action bounds are the simulator's.
-pub fn check_agent_matches_sim(file: &str, agent: &AgentConfig, sim: &SimConfig) -> Result<()> {
-    let dim = sim.observation_dim();
-    if agent.obs_dim != dim {
-        bail!(
-            "{file}: agent.obs_dim ({}) must equal the observation size ({dim}: laser.beams {} + {} [observation] features)",
-            agent.obs_dim,
-            sim.laser.beams,
-            dim - sim.laser.beams as usize
-        );
-    }
-    let agent_bounds = [agent.v_min_m_per_s, agent.v_max_m_per_s, agent.w_max_rad_per_s];
-    for ((agent_field, expected, from), a) in sim.policy_bound_rules().into_iter().zip(agent_bounds) {
-        if (a as f64 - expected).abs() > 1e-6 {
-            bail!("{file}: {agent_field} ({a}) must equal {from} ({expected})");
-        }
-    }
-    if agent.action_dim != 2 {
-        bail!("{file}: agent.action_dim ({}) must be 2 (v, w)", agent.action_dim);
-    }
-    Ok(())
-}
-
 impl ActorConfig {
     /// Loads and checks the run file for actor `actor_id`.
-    pub fn load(path: &Path, overrides: &[String], actor_id: u32) -> Result<Self> {
-        let file = RunFile::load(path, overrides)?;
-        let run: RunSection = file.section("run")?;
-        run.validate().map_err(|e| file.invalid(e))?;
-        let actor: ActorSection = file.section("actor")?;
-        actor.validate().map_err(|e| file.invalid(e))?;
-        let replay: ReplaySection = file.section("replay")?;
-        replay.validate().map_err(|e| file.invalid(e))?;
-        let agent: AgentConfig = file.section("agent")?;
-        agent.validate().map_err(|e| anyhow::anyhow!("{}: {e}", file.file))?;
-        let noise: NoiseConfig = file.section("noise")?;
-        noise.validate().map_err(|e| anyhow::anyhow!("{}: {e}", file.file))?;
-        let sim = SimConfig::from_toml_str(&file.to_toml(), &file.file, proto::sections::ALL_SECTIONS)?;
-        check_agent_matches_sim(&file.file, &agent, &sim)?;
-        if actor_id >= run.actors_max {
-            bail!("{}: actor id {actor_id} must be below run.actors_max ({})", file.file, run.actors_max);
+    pub fn load(path: &Path, overrides: &[String], actor_id: u32) -> Result<Self, ConfigError> {
+        let config = RunConfig::load(path, overrides)?;
+        let error = |field: &str, message: String| ConfigError { file: config.file.clone(), field: field.into(), message };
+        // The env steps (v, w) commands.
+        if config.agent.action_dim != 2 {
+            return Err(error("agent.action_dim", format!("must be 2 (v, w) for the actor, got {}", config.agent.action_dim)));
         }
-        actor.metrics_address_for(actor_id).map_err(|e| file.invalid(e))?;
-        let base_dir = path.parent().unwrap_or(Path::new(".")).to_path_buf();
+        if actor_id >= config.run.actors_max {
+            return Err(error(
+                "run.actors_max",
+                format!("is {}: actor id {actor_id} must be below it", config.run.actors_max),
+            ));
+        }
+        config.actor.metrics_address_for(actor_id).map_err(|e| ConfigError::section(&config.file, e))?;
+        let base_dir = config.base_dir();
+        let RunConfig { run, actor, replay, agent, noise, sim, .. } = config;
         Ok(Self { actor_id, run, actor, replay, agent, noise, sim, base_dir })
     }
 }
@@ -81,23 +55,26 @@ impl ActorConfig {
 mod tests {
     use super::*;
 
-    fn load(sets: &[&str]) -> Result<ActorConfig> {
+    fn load(sets: &[&str], actor_id: u32) -> Result<ActorConfig, ConfigError> {
         let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../configs/default.toml");
         let sets: Vec<String> = sets.iter().map(|s| s.to_string()).collect();
-        ActorConfig::load(&path, &sets, 0)
+        ActorConfig::load(&path, &sets, actor_id)
     }
 
     #[test]
     fn the_agent_bounds_must_be_the_policys_bounds() {
-        load(&[]).expect("the default config");
-        let error = load(&["robot.v_max_mps=0.3"]).unwrap_err().to_string();
-        assert!(error.contains("agent.v_max_m_per_s (0.4) must equal robot.v_max_mps (0.3)"), "{error}");
-        // A residual policy outputs a correction of either sign, scaled by residual_scale.
-        let error = load(&["robot.residual_follower=true"]).unwrap_err().to_string();
-        assert!(error.contains("agent.v_min_m_per_s (0)") && error.contains("robot.residual_follower"), "{error}");
-        load(&["robot.residual_follower=true", "agent.v_min_m_per_s=-0.4"]).expect("a full-range correction");
-        let half = ["robot.residual_follower=true", "robot.residual_scale=0.5", "agent.v_min_m_per_s=-0.2"];
-        let error = load(&half).unwrap_err().to_string();
-        assert!(error.contains("agent.v_max_m_per_s (0.4)") && error.contains("(0.2)"), "{error}");
+        load(&[], 0).expect("the default config");
+        let error = load(&["robot.v_max_mps=0.3"], 0).unwrap_err().to_string();
+        assert!(error.ends_with("default.toml: agent.v_max_m_per_s: must equal robot.v_max_mps (0.3), got 0.4"), "{error}");
+        let error = load(&["agent.action_dim=1", "agent.guide_weight=0", "agent.guide_q_filter=false"], 0).unwrap_err().to_string();
+        assert!(error.contains("agent.action_dim: must be 2 (v, w)"), "{error}");
+    }
+
+    #[test]
+    fn the_actor_id_and_its_metrics_port_are_checked() {
+        let error = load(&["run.actors_max=2"], 2).unwrap_err().to_string();
+        assert!(error.contains("run.actors_max: is 2: actor id 2 must be below it"), "{error}");
+        let error = load(&["actor.metrics_address=\"127.0.0.1:65535\""], 1).unwrap_err().to_string();
+        assert!(error.contains("actor.metrics_address: port 65535 + actor id 1 passes 65535"), "{error}");
     }
 }

@@ -180,19 +180,9 @@ impl NStep {
     }
 }
 
-/// The seed of episode `episode` of env `env` of actor `actor` in a run seeded `run_seed`
-/// (SplitMix64 of the parts: distinct streams, same seeds on a rerun). The top bit is always
-/// clear: seeds with it set ([`sim::HELD_OUT_SEED_BIT`]) are the evaluation's held-out maps,
-/// which training therefore never sees.
-pub fn episode_seed(run_seed: u64, actor: u32, env: u32, episode: u64) -> u64 {
-    let mut z = run_seed
-        ^ (actor as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15)
-        ^ (env as u64).wrapping_mul(0xC2B2_AE3D_27D4_EB4F)
-        ^ episode.wrapping_mul(0x1656_67B1_9E37_79F9);
-    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-    (z ^ (z >> 31)) & !sim::HELD_OUT_SEED_BIT
-}
+/// The seed of episode `episode` of env `env` of actor `actor` in a run seeded `run_seed`:
+/// [`sim::seed::episode_seed`], never a held-out evaluation seed.
+pub use sim::seed::episode_seed;
 
 /// The `records::END_*` code of an episode end (`None`: still going, sent as the step limit).
 pub fn end_code(end: Option<EndReason>) -> u32 {

@@ -25,7 +25,8 @@ struct Cli {
 fn main() {
     proto::init_logging();
     let cli = Cli::parse();
-    let result = actor::config::ActorConfig::load(&cli.config, &cli.sets, cli.actor_id).and_then(|config| {
+    let loaded = actor::config::ActorConfig::load(&cli.config, &cli.sets, cli.actor_id).map_err(anyhow::Error::from);
+    let result = loaded.and_then(|config| {
         // Metrics first: the loop's handles bind to the installed exporter.
         if let Some(address) = config.actor.metrics_address_for(config.actor_id)? {
             actor::metrics::install(address, config.actor_id)?;

@@ -66,7 +66,7 @@ struct RunArgs {
     #[arg(long = "set")]
     sets: Vec<String>,
     /// ddpg (a checkpoint), frontier-nearest, frontier-largest, frontier-gain, gwo, random or follower (the path
-    /// follower on the frontier features alone: the base of robot.residual_follower).
+    /// follower on the frontier features alone).
     #[arg(long)]
     controller: Option<String>,
     /// Comma-separated maps: simple, obstacles, heldout (procedural maps from seeds training
@@ -138,14 +138,6 @@ fn write(path: &Path, bytes: &[u8]) -> Result<()> {
     std::fs::write(path, bytes).with_context(|| format!("writing {}", path.display()))
 }
 
-/// SplitMix64: distinct seeds from one.
-fn mix(seed: u64, k: u64) -> u64 {
-    let mut z = seed ^ k.wrapping_mul(0x9E37_79B9_7F4A_7C15);
-    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-    z ^ (z >> 31)
-}
-
 /// `<out>/recordings/<group>-<index>-<seed>.mcap` for the first `--record` episodes of a group.
 fn record_path(args: &RunArgs, group: &str, index: usize, seed: u64) -> Option<PathBuf> {
     let out = args.out.as_ref()?;
@@ -158,7 +150,7 @@ fn specs(args: &RunArgs, config: &SimConfig, base_dir: &Path) -> Result<Vec<Epis
         if name == "heldout" {
             let source = sim::load_map_source(config, "procedural", base_dir)?;
             for i in 0..args.heldout {
-                let seed = sim::HELD_OUT_SEED_BIT | (mix(args.seed, 1_000 + i as u64) >> 1);
+                let seed = sim::seed::held_out_seed(args.seed, i as u64);
                 specs.push(EpisodeSpec {
                     group: "heldout".into(),
                     map: format!("heldout-{i}"),
@@ -186,23 +178,24 @@ fn specs(args: &RunArgs, config: &SimConfig, base_dir: &Path) -> Result<Vec<Epis
                 source: source.clone(),
                 start_label: "paper".into(),
                 start: Start::Pose(p),
-                seed: mix(args.seed, 0) >> 1,
+                seed: sim::seed::fixed_map_seed(args.seed, 0),
                 figure: kept < args.figures,
-                record: record_path(args, &group, kept, mix(args.seed, 0) >> 1),
+                record: record_path(args, &group, kept, sim::seed::fixed_map_seed(args.seed, 0)),
                 trace: args.trace,
             });
             kept += 1;
         }
         for k in 0..args.episodes {
+            let seed = sim::seed::fixed_map_seed(args.seed, (g as u64 + 1) * 100_000 + k as u64);
             specs.push(EpisodeSpec {
                 group: group.clone(),
                 map: group.clone(),
                 source: source.clone(),
                 start_label: "random".into(),
                 start: Start::Random,
-                seed: mix(args.seed, (g as u64 + 1) * 100_000 + k as u64) >> 1,
+                seed,
                 figure: kept < args.figures,
-                record: record_path(args, &group, kept, mix(args.seed, (g as u64 + 1) * 100_000 + k as u64) >> 1),
+                record: record_path(args, &group, kept, seed),
                 trace: args.trace,
             });
             kept += 1;
@@ -229,27 +222,16 @@ fn run(args: RunArgs) -> Result<()> {
     }
     let (sim_config, base_dir, policy) = if controller == "ddpg" {
         let loaded = policy::load(args.run.as_deref(), &args.checkpoint, args.config.as_deref(), &args.sets)?;
-        let sim = SimConfig::from_toml_str(
-            &loaded.resolved_toml,
-            &loaded.config_file.display().to_string(),
-            proto::sections::ALL_SECTIONS,
-        )?;
         let what = match args.checkpoint.len() {
             0 | 1 => loaded.checkpoint.display().to_string(),
             n => format!("the mean of {n} checkpoints' weights ({} ...)", loaded.checkpoint.display()),
         };
         eprintln!("eval: {what} (policy version {})", loaded.policy.version());
         let base = loaded.config_file.parent().unwrap_or(Path::new(".")).to_path_buf();
-        (sim, base, Some(loaded.policy))
+        (loaded.config.sim, base, Some(loaded.policy))
     } else {
         let path = args.config.clone().unwrap_or_else(|| PathBuf::from("configs/default.toml"));
-        let file = proto::runfile::RunFile::load(&path, &args.sets)?;
-        let mut sim =
-            SimConfig::from_toml_str(&file.to_toml(), &path.display().to_string(), proto::sections::ALL_SECTIONS)?;
-        // A baseline's command is the whole command: not a correction, not rescaled.
-        for field in sim.robot.without_policy_interface() {
-            eprintln!("eval: {controller} drives by its own commands: {field} off");
-        }
+        let sim = run::config::load_sim(&path, &args.sets)?;
         if controller == "follower" && !sim.observation.frontier {
             bail!("--controller follower steers by the frontier features: needs observation.frontier = true");
         }

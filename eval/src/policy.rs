@@ -4,16 +4,17 @@
 use anyhow::{bail, Context, Result};
 use ddpg::burn::module::Module;
 use ddpg::{average_modules, Agent, Policy};
+use run::RunConfig;
 use std::path::{Path, PathBuf};
 
 /// The deterministic policy mu(s) of a checkpoint (shared with the learner's validation).
-pub use learner::validate::PolicyController as LearnedPolicy;
+pub use run::PolicyController as LearnedPolicy;
 
 /// A checkpoint and the run configuration it was trained with.
 #[derive(Debug, Clone)]
 pub struct LoadedRun {
-    /// The run file (with the run's overrides applied), as TOML text.
-    pub resolved_toml: String,
+    /// The run file (with the run's overrides applied), checked.
+    pub config: RunConfig,
     /// The file the configuration came from.
     pub config_file: PathBuf,
     /// The checkpoint read.
@@ -37,17 +38,17 @@ pub fn load(
     overrides: &[String],
 ) -> Result<LoadedRun> {
     let (checkpoint_path, checkpoint) = match (checkpoints.first(), run_dir) {
-        (Some(path), _) => (path.clone(), learner::checkpoint::read_checkpoint(path)?),
+        (Some(path), _) => (path.clone(), run::checkpoint::read_checkpoint(path)?),
         (None, Some(dir)) if dir.join("final").is_dir() => {
-            learner::checkpoint::read_newest_checkpoint(&dir.join("final"))?
+            run::checkpoint::read_newest_checkpoint(&dir.join("final"))?
         }
         (None, Some(dir)) if dir.join("average").is_dir() => {
-            learner::checkpoint::read_newest_checkpoint(&dir.join("average"))?
+            run::checkpoint::read_newest_checkpoint(&dir.join("average"))?
         }
         (None, Some(dir)) if dir.join("best").is_dir() => {
-            learner::checkpoint::read_newest_checkpoint(&dir.join("best"))?
+            run::checkpoint::read_newest_checkpoint(&dir.join("best"))?
         }
-        (None, Some(dir)) => learner::checkpoint::read_newest_checkpoint(&dir.join("checkpoints"))?,
+        (None, Some(dir)) => run::checkpoint::read_newest_checkpoint(&dir.join("checkpoints"))?,
         (None, None) => bail!("a learned policy needs --run <dir> or --checkpoint <file>"),
     };
     let guessed_dir = run_dir
@@ -61,8 +62,7 @@ pub fn load(
         }
     };
     // The learner's own loading: every section checked, the agent against the simulator.
-    let config = learner::LearnerConfig::load(&config_file, overrides)?;
-    let resolved_toml = config.resolved_toml.clone();
+    let config = RunConfig::load(&config_file, overrides)?;
     let decode = |path: &Path, bytes: &[u8]| {
         Agent::from_checkpoint_bytes(&config.agent, &config.noise, bytes)
             .with_context(|| format!("checkpoint {} does not match {}", path.display(), config_file.display()))
@@ -70,11 +70,11 @@ pub fn load(
     let agent = decode(&checkpoint_path, &checkpoint.agent)?;
     let (mut actors, mut version) = (vec![agent.actor().valid()], agent.update_count());
     for path in checkpoints.iter().skip(1) {
-        let other = decode(path, &learner::checkpoint::read_checkpoint(path)?.agent)?;
+        let other = decode(path, &run::checkpoint::read_checkpoint(path)?.agent)?;
         actors.push(other.actor().valid());
         version = version.max(other.update_count());
     }
     let mean = average_modules(&actors).expect("one actor at least");
     let policy = Policy::from_actor(&config.agent, &mean, version);
-    Ok(LoadedRun { resolved_toml, config_file, checkpoint: checkpoint_path, policy: LearnedPolicy::new(policy) })
+    Ok(LoadedRun { config, config_file, checkpoint: checkpoint_path, policy: LearnedPolicy::new(policy) })
 }

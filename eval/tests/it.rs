@@ -273,28 +273,15 @@ fn cli_rejects_bad_input_with_a_clear_message() {
 }
 
 #[test]
-fn baselines_drive_by_their_own_commands_and_the_follower_needs_the_features() {
-    // A residual config: the baseline's command is still the whole command, so the episode is
-    // the one it drives without the residual (the same summary line).
-    let summary = |sets: &[&str]| {
-        let out = eval_bin()
-            .args(["run", "--controller", "follower", "--maps", "simple", "--episodes", "1", "--quiet"])
-            .args(sets.iter().flat_map(|s| ["--set", s]))
-            .output()
-            .unwrap();
-        assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
-        (String::from_utf8_lossy(&out.stdout).to_string(), String::from_utf8_lossy(&out.stderr).to_string())
-    };
-    let (plain, _) = summary(&["episode.max_steps=60"]);
-    let residual = ["episode.max_steps=60", "robot.residual_follower=true", "agent.v_min_m_per_s=-0.4"];
-    let (with, note) = summary(&residual);
-    assert_eq!(plain, with);
+fn the_follower_drives_and_needs_the_features() {
+    let out = eval_bin()
+        .args(["run", "--controller", "follower", "--maps", "simple", "--episodes", "1", "--quiet"])
+        .args(["--set", "episode.max_steps=60"])
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let plain = String::from_utf8_lossy(&out.stdout);
     assert!(plain.contains("follower") && plain.contains("simple"), "{plain}");
-    assert!(note.contains("robot.residual_follower off"), "{note}");
-    // The same for the policy's turn coupling.
-    let (with, note) = summary(&["episode.max_steps=60", "robot.turn_slows=1"]);
-    assert_eq!(plain, with);
-    assert!(note.contains("robot.turn_slows off"), "{note}");
     let off = eval_bin()
         .args(["run", "--controller", "follower", "--quiet", "--set", "observation.frontier=false"])
         .args(["--set", "observation.previous_action=false", "--set", "agent.obs_dim=50"])
@@ -321,7 +308,7 @@ fn every_simulator_section_is_a_known_run_file_section() {
 fn several_checkpoints_are_evaluated_as_the_mean_of_their_actors() {
     let dir = tempfile::tempdir().unwrap();
     let config_path = std::path::Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/../configs/default.toml"));
-    let config = learner::LearnerConfig::load(config_path, &[]).unwrap();
+    let config = run::RunConfig::load(config_path, &[]).unwrap();
     std::fs::write(dir.path().join("learner-config.toml"), &config.resolved_toml).unwrap();
     // Two points of one training: the same network after 1 and after 3 updates.
     let mut agent = ddpg::Agent::new(&config.agent, &config.noise).unwrap();
@@ -336,13 +323,13 @@ fn several_checkpoints_are_evaluated_as_the_mean_of_their_actors() {
         while agent.update_count() < updates {
             agent.update(&batch);
         }
-        let checkpoint = learner::checkpoint::LearnerCheckpoint {
+        let checkpoint = run::checkpoint::LearnerCheckpoint {
             updates,
             episodes: 0,
             window: Vec::new(),
             agent: agent.checkpoint_bytes().unwrap(),
         };
-        paths.push(learner::checkpoint::write_checkpoint(&dir.path().join("rounds"), &checkpoint, 5).unwrap());
+        paths.push(run::checkpoint::write_checkpoint(&dir.path().join("rounds"), &checkpoint, 5).unwrap());
     }
     let run = |checkpoints: &[&std::path::PathBuf]| {
         let mut c = eval_bin();
@@ -382,8 +369,8 @@ fn several_checkpoints_are_evaluated_as_the_mean_of_their_actors() {
     narrow.actor_hidden_sizes = [16, 16];
     let bytes = ddpg::Agent::new(&narrow, &config.noise).unwrap().checkpoint_bytes().unwrap();
     let checkpoint =
-        learner::checkpoint::LearnerCheckpoint { updates: 9, episodes: 0, window: Vec::new(), agent: bytes };
-    let bad = learner::checkpoint::write_checkpoint(&dir.path().join("other"), &checkpoint, 1).unwrap();
+        run::checkpoint::LearnerCheckpoint { updates: 9, episodes: 0, window: Vec::new(), agent: bytes };
+    let bad = run::checkpoint::write_checkpoint(&dir.path().join("other"), &checkpoint, 1).unwrap();
     let refused = run(&[&paths[0], &bad]);
     assert!(!refused.status.success());
     assert!(String::from_utf8_lossy(&refused.stderr).contains(&bad.display().to_string()));

@@ -2,23 +2,22 @@
 //! updates on a dedicated thread, broadcasts versioned actor weights over gRPC (latest wins),
 //! writes checkpoints and the episode log, and stops by the paper's rules.
 //!
-//! - [`config`]: the run file's sections, checked, and the agent-versus-simulator check.
 //! - [`feed`]: the replay `Sample` stream, reconnecting with bounded backoff.
 //! - [`priorities`]: prioritised replay's |TD errors| back to replay (bounded queue, merged calls).
 //! - [`batch`]: `SampleBatch` bytes into a ddpg `Minibatch`, every length checked.
 //! - [`trainer`]: the update loop, the stop rules, `learner-summary.json`.
 //! - [`server`]: the `Learner` gRPC service (weights stream, status).
-//! - [`checkpoint`]: the framed checkpoint files and `--resume`.
 //! - [`episodes`]: `episodes.csv` and the stop window.
 //! - [`metrics`]: the Prometheus metrics of the update thread and the feed.
+//!
+//! The run file ([`run::RunConfig`]), the checkpoint files ([`run::checkpoint`], read back by
+//! `--resume`) and the validation's policy controller are the `run` crate's.
 //!
 //! Entry point: [`start`] (then [`RunningLearner::wait`]) or [`run`]. Files left in the run
 //! directory: `learner-config.toml`, `episodes.csv`, `checkpoints/ckpt-<updates>.bin`,
 //! `learner-summary.json`.
 
 pub mod batch;
-pub mod checkpoint;
-pub mod config;
 pub mod episodes;
 pub mod feed;
 pub mod metrics;
@@ -34,13 +33,13 @@ use std::time::Duration;
 
 use anyhow::Context;
 use ddpg::Agent;
+use run::RunConfig;
 use tokio::sync::{mpsc, oneshot, watch};
 use tokio::task::JoinHandle;
 
-pub use config::{ConfigError, LearnerConfig};
 pub use trainer::{FinalSummary, LearnerSummary, StopReason, FINAL_SELECTION_HEADER};
 
-use crate::checkpoint::read_newest_checkpoint;
+use run::checkpoint::{read_newest_checkpoint, CheckpointFileError};
 use crate::episodes::{EpisodeLog, StopWindow};
 use crate::feed::{run_feed, FeedConfig};
 use crate::server::{read_progress, LearnerService, Progress, SharedProgress};
@@ -97,7 +96,7 @@ pub struct RunningLearner {
 }
 
 /// Loads the agent and the counters: from the newest checkpoint when resuming, fresh otherwise.
-fn initial_state(config: &LearnerConfig, run_dir: &Path, resume: bool) -> anyhow::Result<(Agent, u64, StopWindow)> {
+fn initial_state(config: &RunConfig, run_dir: &Path, resume: bool) -> anyhow::Result<(Agent, u64, StopWindow)> {
     let window_len = config.learner.stop_window_episodes as usize;
     if !resume {
         let agent = Agent::new(&config.agent, &config.noise).context("creating the agent")?;
@@ -105,7 +104,7 @@ fn initial_state(config: &LearnerConfig, run_dir: &Path, resume: bool) -> anyhow
     }
     let (path, saved) = read_newest_checkpoint(&run_dir.join("checkpoints"))?;
     let agent = Agent::from_checkpoint_bytes(&config.agent, &config.noise, &saved.agent)
-        .map_err(|error| checkpoint::CheckpointFileError::Agent { path: path.clone(), error })?;
+        .map_err(|error| CheckpointFileError::Agent { path: path.clone(), error })?;
     anyhow::ensure!(
         agent.update_count() == saved.updates,
         "checkpoint {}: learner counters say {} updates, the agent state {}",
@@ -122,7 +121,7 @@ fn initial_state(config: &LearnerConfig, run_dir: &Path, resume: bool) -> anyhow
 /// [`RunningLearner::local_addr`]), starts the replay feed, the update thread and the progress
 /// log. Must be called inside a tokio runtime.
 pub async fn start(
-    config: LearnerConfig,
+    config: RunConfig,
     run_dir: &Path,
     resume: bool,
     stop: StopHandle,
@@ -158,12 +157,7 @@ pub async fn start(
     );
     tracing::info!(address = %local_addr, "learner serving weights");
 
-    let validator = {
-        let sim =
-            sim::config::SimConfig::from_toml_str(&config.resolved_toml, &config.file, proto::sections::ALL_SECTIONS)?;
-        let base_dir = Path::new(&config.file).parent().unwrap_or(Path::new(".")).to_path_buf();
-        validate::Validator::new(sim, &base_dir, &config.learner, run_dir)?
-    };
+    let validator = validate::Validator::new(config.sim.clone(), &config.base_dir(), &config.learner, run_dir)?;
     let priorities = if config.replay.priority_exponent > 0.0 {
         Some(priorities::spawn(&config.run.replay_address, message_bytes_max, stop.subscribe())?)
     } else {
@@ -241,7 +235,7 @@ impl RunningLearner {
 
 /// Runs the learner to its end: [`start`] then [`RunningLearner::wait`].
 pub async fn run(
-    config: LearnerConfig,
+    config: RunConfig,
     run_dir: &Path,
     resume: bool,
     stop: StopHandle,

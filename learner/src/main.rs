@@ -12,7 +12,8 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 
 use clap::Parser;
-use learner::{LearnerConfig, StopHandle};
+use learner::StopHandle;
+use run::RunConfig;
 
 /// The learner process of the distributed DDPG run.
 #[derive(Debug, Parser)]
@@ -59,7 +60,7 @@ async fn watch_signals(stop: StopHandle) {
 fn main() -> ExitCode {
     proto::init_logging();
     let cli = Cli::parse();
-    let config = match LearnerConfig::load(&cli.config, &cli.sets) {
+    let config = match RunConfig::load(&cli.config, &cli.sets) {
         Ok(config) => config,
         Err(error) => {
             eprintln!("error: {error}");

@@ -11,11 +11,11 @@ use ddpg::{average_modules, Actor, Agent, Minibatch, Policy};
 use proto::sections::LearnerSection;
 use proto::v1::Weights;
 use serde::Serialize;
+use run::checkpoint::{write_checkpoint, LearnerCheckpoint};
+use run::RunConfig;
 use tokio::sync::{mpsc, watch};
 
 use crate::batch::decode_batch;
-use crate::checkpoint::{write_checkpoint, LearnerCheckpoint};
-use crate::config::LearnerConfig;
 use crate::episodes::{EpisodeLog, StopWindow};
 use crate::feed::FeedEvent;
 use crate::metrics::LearnerMetrics;
@@ -138,7 +138,7 @@ pub fn stop_rule(learner: &LearnerSection, episodes: u64, window: &StopWindow, u
 
 /// The update thread's state.
 pub struct Trainer {
-    config: LearnerConfig,
+    config: RunConfig,
     agent: Agent,
     episodes: u64,
     window: StopWindow,
@@ -167,7 +167,7 @@ impl Trainer {
     /// A trainer continuing from `agent` with `episodes` counted and the stop `window`.
     #[allow(clippy::too_many_arguments)]
     pub fn new(
-        config: LearnerConfig,
+        config: RunConfig,
         agent: Agent,
         episodes: u64,
         window: StopWindow,
@@ -349,7 +349,7 @@ impl Trainer {
         let best_dir = self.run_dir.join("best");
         let mut best_updates = None;
         if best_dir.is_dir() {
-            let (path, saved) = crate::checkpoint::read_newest_checkpoint(&best_dir)?;
+            let (path, saved) = run::checkpoint::read_newest_checkpoint(&best_dir)?;
             let agent = Agent::from_checkpoint_bytes(&self.config.agent, &self.config.noise, &saved.agent)
                 .with_context(|| format!("reading the best round's policy {}", path.display()))?;
             best_updates = Some(saved.updates);
@@ -525,7 +525,7 @@ impl Trainer {
         if self.minibatch.is_empty() || stop.is_requested() || self.stop_reason().is_some() {
             return Ok(());
         }
-        // decode_batch cleared the guide; past guide_decay_updates there is none to fill.
+        // decode_batch cleared the guide; with a guide weight of 0 there is none to fill.
         if let Some(guide) = self.config.guide.as_ref().filter(|_| self.agent.guide_weight() > 0.0) {
             // With the Q-filter the critic, not the path-behind rule, decides where turning
             // towards the path is worth cloning.

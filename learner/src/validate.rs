@@ -1,7 +1,7 @@
 //! Periodic validation while training: the current policy, without noise, on a fixed set of
-//! validation episodes of the run's own world (for procedural rooms: seeds with
-//! [`VALIDATION_SEED_BIT`] set, which training's seeds never have, nor the evaluation's held-out
-//! ones). The best-scoring policy so far is kept as `<run-dir>/best/ckpt-<updates>.bin`, so a
+//! validation episodes of the run's own world (for procedural rooms: [`sim::seed::validation_seed`]s,
+//! which the evaluation's held-out seeds never are, and training's only by chance; see
+//! [`sim::seed`]). The best-scoring policy so far is kept as `<run-dir>/best/ckpt-<updates>.bin`, so a
 //! policy that gets worse late in training does not cost the run its result. With
 //! `learner.validate_rounds_kept` > 0 every round's policy is also kept, the newest N, in
 //! `<run-dir>/rounds/` (to compare rounds, or another selection rule, offline with `eval`).
@@ -12,14 +12,15 @@
 //! At the end of a run the final selection (`learner.final_select_episodes`) scores its
 //! candidates on rooms of its own ([`Validator::evaluate_final`]) and picks by [`pick_final`].
 
-use crate::checkpoint::{write_checkpoint, LearnerCheckpoint};
 use anyhow::{Context, Result};
 use ddpg::Policy;
 use proto::sections::LearnerSection;
 use rayon::prelude::*;
+use run::checkpoint::{write_checkpoint, LearnerCheckpoint};
+use run::PolicyController;
 use sim::config::SimConfig;
 use sim::env::{Env, MapSource, Start};
-use sim::explore::Explorer;
+use sim::seed;
 use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
@@ -55,41 +56,6 @@ fn resume_log(path: &Path) -> Result<Option<f64>> {
         tracing::warn!(old = %keep.display(), "validation.csv had other columns: kept under a new name, a new log started");
     }
     Ok(best)
-}
-
-/// Validation episode seeds have this bit set (and [`sim::HELD_OUT_SEED_BIT`] clear).
-pub const VALIDATION_SEED_BIT: u64 = 1 << 62;
-
-/// The final selection's rooms are validation seeds from this index on (a round's are 0..N).
-const FINAL_SEED_INDEX: u64 = 1 << 32;
-
-/// A deterministic policy as an explorer: mu(observation), no noise.
-#[derive(Debug, Clone)]
-pub struct PolicyController {
-    policy: Policy,
-    action: [f32; 2],
-}
-
-impl PolicyController {
-    /// Wraps a policy.
-    pub fn new(policy: Policy) -> Self {
-        Self { policy, action: [0.0; 2] }
-    }
-    /// The policy version (learner updates) of its weights.
-    pub fn version(&self) -> u64 {
-        self.policy.version()
-    }
-}
-
-impl Explorer for PolicyController {
-    fn name(&self) -> &'static str {
-        "ddpg"
-    }
-    fn reset(&mut self, _env: &Env, _seed: u64) {}
-    fn act(&mut self, env: &Env) -> [f32; 2] {
-        self.policy.act(env.observation(), 1, &mut self.action);
-        self.action
-    }
 }
 
 /// One validation round's numbers.
@@ -162,10 +128,10 @@ impl Validator {
             return Ok(None);
         }
         let source = sim::load_map_source(&sim, &sim.world.map, base_dir).context("validation map")?;
-        let seed = |i: u64| VALIDATION_SEED_BIT | (i.wrapping_mul(0x9E37_79B9_7F4A_7C15) >> 2);
-        let seeds = (0..episodes as u64).map(seed).collect();
+        let seeds = (0..episodes as u64).map(seed::validation_seed).collect();
         // The final selection's rooms: indices far above any round's (at most 10,000).
-        let final_seeds = (0..learner.final_select_episodes as u64).map(|i| seed(FINAL_SEED_INDEX + i)).collect();
+        let first = seed::FINAL_SELECTION_SEED_INDEX;
+        let final_seeds = (first..first + learner.final_select_episodes as u64).map(seed::validation_seed).collect();
         let path = run_dir.join("validation.csv");
         let best = resume_log(&path)?;
         let new = !path.exists();

@@ -27,12 +27,13 @@ pub mod plan;
 pub mod render;
 pub mod robot;
 pub mod ros_map;
+pub mod seed;
 
 use std::path::{Path, PathBuf};
 
 /// Episode seeds with this bit set are reserved for evaluation on held-out procedural maps:
-/// training seeds always have it clear.
-pub const HELD_OUT_SEED_BIT: u64 = 1 << 63;
+/// training seeds always have it clear (see [`seed`]).
+pub use seed::HELD_OUT_SEED_BIT;
 
 /// Errors resolving `[world] map` to a map source.
 #[derive(Debug, thiserror::Error)]

@@ -2,14 +2,14 @@
 //! for truncated or corrupt files.
 
 use ddpg::Agent;
-use learner::checkpoint::{
+use run::checkpoint::{
     checkpoint_file_name, list_checkpoints, read_checkpoint, read_newest_checkpoint, write_checkpoint,
     CheckpointFormatError, LearnerCheckpoint,
 };
-use learner::LearnerConfig;
+use run::RunConfig;
 
-fn tiny_agent() -> (LearnerConfig, Agent) {
-    let config = LearnerConfig::parse(&crate::tiny_config_text("127.0.0.1:1"), "run.toml", &[]).unwrap();
+fn tiny_agent() -> (RunConfig, Agent) {
+    let config = RunConfig::parse(&crate::tiny_config_text("127.0.0.1:1"), "run.toml", &[]).unwrap();
     let agent = Agent::new(&config.agent, &config.noise).unwrap();
     (config, agent)
 }

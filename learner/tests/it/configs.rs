@@ -1,6 +1,6 @@
 //! Config loading: the agent must match the simulator; unknown fields and bad bounds are named.
 
-use learner::LearnerConfig;
+use run::RunConfig;
 
 /// Parses `tiny config + extra` with `overrides`; `expected` are substrings of the error (or
 /// empty for success).
@@ -8,7 +8,7 @@ fn check(extra: &str, overrides: &[&str], expected: &[&str]) {
     let text = format!("{}\n{extra}", crate::tiny_config_text("127.0.0.1:1"));
     // `extra` may repeat a section of the tiny config: apply it as overrides instead.
     let overrides: Vec<String> = overrides.iter().map(|s| s.to_string()).collect();
-    let result = LearnerConfig::parse(&text, "run.toml", &overrides);
+    let result = RunConfig::parse(&text, "run.toml", &overrides);
     if expected.is_empty() {
         result.unwrap_or_else(|e| panic!("expected a valid config, got: {e}"));
         return;
@@ -34,9 +34,6 @@ fn obs_dim_must_equal_the_observation_size() {
     check("", &["agent.obs_dim=7"], &["agent.obs_dim", "laser.beams 4", "got 7"]);
     check("", &["observation.frontier=true"], &["agent.obs_dim", "observation size 7", "got 4"]);
     check("", &["observation.previous_action=true"], &["agent.obs_dim", "observation size 6", "got 4"]);
-    let sectors = ["observation.frontier=true", "observation.frontier_sectors=4"];
-    check("", &sectors, &["agent.obs_dim", "observation size 11", "got 4"]);
-    check("", &["observation.frontier_sectors=4"], &["observation.frontier_sectors", "needs observation.frontier"]);
 }
 
 #[test]
@@ -49,8 +46,8 @@ fn a_guide_weight_needs_the_frontier_features() {
     check("", &["agent.guide_q_filter=true"], &["agent.guide_q_filter", "unless agent.guide_weight is above 0"]);
     let text = crate::tiny_config_text("127.0.0.1:1");
     let overrides: Vec<String> = with_features.iter().map(|s| s.to_string()).collect();
-    assert!(LearnerConfig::parse(&text, "run.toml", &overrides).unwrap().guide.is_some());
-    assert!(LearnerConfig::parse(&text, "run.toml", &[]).unwrap().guide.is_none());
+    assert!(RunConfig::parse(&text, "run.toml", &overrides).unwrap().guide.is_some());
+    assert!(RunConfig::parse(&text, "run.toml", &[]).unwrap().guide.is_none());
 }
 
 #[test]
@@ -60,25 +57,6 @@ fn action_bounds_must_equal_the_robot_bounds() {
     check("", &["robot.w_max_radps=0.3"], &["agent.w_max_rad_per_s", "robot.w_max_radps (0.3)"]);
     // With one action dimension there is no angular velocity to compare.
     check("", &["robot.w_max_radps=0.3", "agent.action_dim=1"], &[]);
-}
-
-#[test]
-fn a_residual_policy_outputs_a_correction_within_its_scale() {
-    let residual = ["observation.frontier=true", "agent.obs_dim=7", "robot.residual_follower=true"];
-    // The robot's own bounds are no longer the policy's: v is a correction of either sign.
-    check("", &residual, &["agent.v_min_m_per_s", "robot.residual_follower", "(-0.4)", "got 0"]);
-    let mut full = residual.to_vec();
-    full.push("agent.v_min_m_per_s=-0.4");
-    check("", &full, &[]);
-    let mut scaled = full.clone();
-    scaled.push("robot.residual_scale=0.5");
-    check("", &scaled, &["agent.v_min_m_per_s", "robot.residual_scale", "(-0.2)", "got -0.4"]);
-    scaled.extend(["agent.v_min_m_per_s=-0.2", "agent.v_max_m_per_s=0.2"]);
-    check("", &scaled, &["agent.w_max_rad_per_s", "robot.residual_scale x robot.w_max_radps", "(0.2)"]);
-    scaled.push("agent.w_max_rad_per_s=0.2");
-    check("", &scaled, &[]);
-    check("", &["robot.residual_scale=0"], &["robot.residual_scale", "(0, 1]"]);
-    check("", &["robot.residual_follower=true"], &["robot.residual_follower", "needs observation.frontier"]);
 }
 
 #[test]
@@ -116,16 +94,16 @@ fn bounds_are_checked_with_the_field_and_range() {
 #[test]
 fn the_repository_configs_load() {
     let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../configs");
-    let config = LearnerConfig::load(&dir.join("default.toml"), &[]).unwrap_or_else(|e| panic!("{e}"));
+    let config = RunConfig::load(&dir.join("default.toml"), &[]).unwrap_or_else(|e| panic!("{e}"));
     assert_eq!(config.agent.obs_dim, 55, "50 ranges + 3 frontier features + the previous command");
     assert!(config.learner.validate_episodes > 0 && config.learner.wall_time_max_s > 0.0);
-    let paper = LearnerConfig::load(&dir.join("paper.toml"), &[]).unwrap_or_else(|e| panic!("{e}"));
+    let paper = RunConfig::load(&dir.join("paper.toml"), &[]).unwrap_or_else(|e| panic!("{e}"));
     assert_eq!(paper.agent.obs_dim, 50);
     assert_eq!((paper.learner.episode_budget, paper.learner.stop_mean_return), (500, 100.0));
 }
 
 #[test]
 fn a_missing_file_is_named() {
-    let error = LearnerConfig::load(std::path::Path::new("/nonexistent/run.toml"), &[]).unwrap_err();
+    let error = RunConfig::load(std::path::Path::new("/nonexistent/run.toml"), &[]).unwrap_err();
     assert!(error.to_string().contains("/nonexistent/run.toml"), "{error}");
 }

@@ -5,17 +5,18 @@
 use std::path::Path;
 
 use ddpg::Policy;
-use learner::checkpoint::list_checkpoints;
+use run::checkpoint::list_checkpoints;
 use learner::episodes::CSV_HEADER;
-use learner::{LearnerConfig, StopHandle, StopReason};
+use learner::{StopHandle, StopReason};
+use run::RunConfig;
 use proto::v1::learner_client::LearnerClient;
 use proto::v1::{StatusRequest, WeightsRequest};
 
 use crate::fake_replay;
 
-fn config(replay: std::net::SocketAddr, overrides: &[&str]) -> LearnerConfig {
+fn config(replay: std::net::SocketAddr, overrides: &[&str]) -> RunConfig {
     let overrides: Vec<String> = overrides.iter().map(|s| s.to_string()).collect();
-    LearnerConfig::parse(&crate::tiny_config_text(&replay.to_string()), "run.toml", &overrides).unwrap()
+    RunConfig::parse(&crate::tiny_config_text(&replay.to_string()), "run.toml", &overrides).unwrap()
 }
 
 async fn client(address: std::net::SocketAddr) -> LearnerClient<tonic::transport::Channel> {
@@ -36,7 +37,7 @@ fn episode_rows(run_dir: &Path) -> Vec<String> {
 
 /// A 3.5 s run against the fake replay with validation every second on 2 small rooms (the tiny
 /// config's 4-beam robot, 20 steps), 2 rounds kept in rounds/, and `overrides` on top.
-async fn validated_run(overrides: &[&str]) -> (tempfile::TempDir, LearnerConfig, learner::LearnerSummary) {
+async fn validated_run(overrides: &[&str]) -> (tempfile::TempDir, RunConfig, learner::LearnerSummary) {
     validated_run_in(tempfile::tempdir().unwrap(), overrides).await
 }
 
@@ -44,7 +45,7 @@ async fn validated_run(overrides: &[&str]) -> (tempfile::TempDir, LearnerConfig,
 async fn validated_run_in(
     run_dir: tempfile::TempDir,
     overrides: &[&str],
-) -> (tempfile::TempDir, LearnerConfig, learner::LearnerSummary) {
+) -> (tempfile::TempDir, RunConfig, learner::LearnerSummary) {
     let (replay, controls) = fake_replay::start(4).await;
     controls.gate.send_replace(true);
     let mut all = vec![
@@ -64,13 +65,13 @@ async fn validated_run_in(
 }
 
 /// The agent in a checkpoint file of a run with `config`.
-fn load_agent(config: &LearnerConfig, path: &Path) -> ddpg::Agent {
-    let checkpoint = learner::checkpoint::read_checkpoint(path).unwrap();
+fn load_agent(config: &RunConfig, path: &Path) -> ddpg::Agent {
+    let checkpoint = run::checkpoint::read_checkpoint(path).unwrap();
     ddpg::Agent::from_checkpoint_bytes(&config.agent, &config.noise, &checkpoint.agent).unwrap()
 }
 
 /// `policy`'s actions for three fixed observations: equal for equal actors.
-fn probe_actions(config: &LearnerConfig, mut policy: Policy) -> Vec<f32> {
+fn probe_actions(config: &RunConfig, mut policy: Policy) -> Vec<f32> {
     let (obs_dim, n) = (config.agent.obs_dim, 3);
     let obs: Vec<f32> = (0..obs_dim * n).map(|i| (i % 5) as f32 / 5.0).collect();
     let mut out = vec![0.0; n * config.agent.action_dim];
@@ -158,7 +159,7 @@ async fn a_run_broadcasts_weights_stops_on_the_episode_budget_and_resumes() {
     assert_eq!(episode_rows(run_dir).len() as u64, summary.episodes);
 }
 
-fn config_for_resume(replay: std::net::SocketAddr) -> LearnerConfig {
+fn config_for_resume(replay: std::net::SocketAddr) -> RunConfig {
     config(replay, &["learner.episode_budget=1000"])
 }
 

@@ -1,6 +1,6 @@
-//! The learner's checkpoint files: the agent's own checkpoint bytes
-//! ([`ddpg::Agent::checkpoint_bytes`]) wrapped with the learner's counters, in one framed,
-//! checksummed file per checkpoint, written atomically.
+//! The run directory's checkpoint files, which the learner writes and `eval` reads: the agent's
+//! own checkpoint bytes ([`ddpg::Agent::checkpoint_bytes`]) wrapped with the learner's counters,
+//! in one framed, checksummed file per checkpoint, written atomically.
 //!
 //! File layout, all integers little-endian:
 //!
