@@ -153,8 +153,8 @@ pub struct Trainer {
     metrics: LearnerMetrics,
     started: Instant,
     validator: Option<crate::validate::Validator>,
-    /// The update count and the actor at the newest validation rounds, as many as the larger of
-    /// `learner.validate_average_rounds` and `learner.final_average_rounds` (empty when both are 1).
+    /// The update count and the actor at the newest `learner.final_average_rounds` validation
+    /// rounds (empty when it is 1).
     round_actors: VecDeque<(u64, Actor)>,
     /// Prioritised replay: where each update's |TD errors| go (`None` with uniform replay).
     priorities: Option<crate::priorities::PrioritySender>,
@@ -220,23 +220,15 @@ impl Trainer {
         if !self.validator.as_ref().is_some_and(|v| v.due()) {
             return Ok(());
         }
-        let learner = &self.config.learner;
-        let keep = learner.validate_average_rounds.max(learner.final_average_rounds) as usize;
+        let keep = self.config.learner.final_average_rounds as usize;
         if keep > 1 {
             self.round_actors.push_back((self.agent.update_count(), self.agent.actor().valid()));
             while self.round_actors.len() > keep {
                 self.round_actors.pop_front();
             }
         }
-        // The policy scored: the round's own actor, or with validate_average_rounds = N > 1 the
-        // mean of the actor over the newest N rounds.
-        let (policy, checkpoint) = match self.mean_of_newest(self.config.learner.validate_average_rounds) {
-            None => (self.agent.policy(), self.checkpoint_state(None)?),
-            Some((mean, _, _)) => {
-                let policy = Policy::from_actor(&self.config.agent, &mean, self.agent.update_count());
-                (policy, self.checkpoint_state(Some(&mean))?)
-            }
-        };
+        // The policy scored: the round's own actor.
+        let (policy, checkpoint) = (self.agent.policy(), self.checkpoint_state(None)?);
         let elapsed_s = self.started.elapsed().as_secs_f64();
         let validator = self.validator.as_mut().expect("checked");
         let (v, best) = validator.round(&policy, elapsed_s, || Ok(checkpoint))?;
@@ -357,8 +349,8 @@ impl Trainer {
         }
         let oldest = self.round_actors.len().saturating_sub(learner.final_average_rounds as usize);
         for (updates, actor) in self.round_actors.range(oldest..) {
-            // The best round's own actor is already in (as `best`) unless rounds score means.
-            if learner.validate_average_rounds > 1 || best_updates != Some(*updates) {
+            // The best round's own actor is already in (as `best`).
+            if best_updates != Some(*updates) {
                 candidates.push(("round", *updates, actor.clone()));
             }
         }

@@ -341,11 +341,6 @@ pub struct LearnerSection {
     /// (0 = off: only the best, in `best/`), so rounds can be compared offline with `eval`,
     /// count.
     pub validate_rounds_kept: u32,
-    /// The policy a validation round scores (and keeps in `best/` and `rounds/`) is the mean of
-    /// the actor's weights at the newest this many rounds, the round's own included (fewer
-    /// before there are that many): averaging over the end of training takes out the swing
-    /// from round to round. 1 = the round's own actor, count.
-    pub validate_average_rounds: u32,
     /// At the end of a run with validation: the mean of the actor's weights at the newest this
     /// many validation rounds (fewer if there were fewer) is scored once more and written to
     /// `<run-dir>/average/`, the policy `eval run --run` then evaluates. 1 = off (eval takes
@@ -391,7 +386,6 @@ impl Default for LearnerSection {
             validate_every_s: 30.0,
             validate_metre_cost: 0.0,
             validate_rounds_kept: 0,
-            validate_average_rounds: 1,
             final_average_rounds: 1,
             final_average_margin: 0.05,
             final_select_episodes: 0,
@@ -432,7 +426,6 @@ impl LearnerSection {
             });
         }
         range_u64("learner.validate_rounds_kept", self.validate_rounds_kept as u64, 0, 10_000)?;
-        range_u64("learner.validate_average_rounds", self.validate_average_rounds as u64, 1, 100)?;
         range_u64("learner.final_average_rounds", self.final_average_rounds as u64, 1, 100)?;
         range_f64("learner.final_average_margin", self.final_average_margin, -10.0, 10.0)?;
         range_u64("learner.final_select_episodes", self.final_select_episodes as u64, 0, 10_000)?;

@@ -56,7 +56,14 @@ impl From<sim::config::ConfigError> for ConfigError {
 /// Fields of the process and ddpg sections that were removed: a run file that still names one
 /// is refused with [`REMOVED_MESSAGE`] (not a bare "unknown field"). The simulator's removed
 /// fields are `sim::config`'s to refuse.
-pub const REMOVED_FIELDS: &[&str] = &[];
+pub const REMOVED_FIELDS: &[&str] = &[
+    // Scoring each validation round's mean of the newest N actors: measured, not kept (1 = off).
+    "learner.validate_average_rounds",
+    // A floor under the exploration noise's sigma: tried, not kept.
+    "noise.sigma_min",
+    // The behaviour-cloning weight's decay to 0: tried, not kept.
+    "agent.guide_decay_updates",
+];
 
 /// The message of a removed field.
 pub const REMOVED_MESSAGE: &str = "this option was removed; delete it from the config";
@@ -195,6 +202,28 @@ pub fn check_agent_matches_sim(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_removed_field_is_named_with_what_to_do() {
+        let tiny = "[laser]\nbeams = 4\n[agent]\nobs_dim = 4\n";
+        RunConfig::parse(tiny, "run.toml", &[]).expect("the tiny config");
+        let expected = |dotted: &str| format!("run.toml: {dotted}: this option was removed; delete it from the config");
+        for dotted in REMOVED_FIELDS {
+            let error = RunConfig::parse(tiny, "run.toml", &[format!("{dotted}=1")]).unwrap_err().to_string();
+            assert_eq!(error, expected(dotted));
+        }
+        let text = format!("{tiny}[learner]\nvalidate_average_rounds = 1\n");
+        let error = RunConfig::parse(&text, "run.toml", &[]).unwrap_err().to_string();
+        assert_eq!(error, expected("learner.validate_average_rounds"));
+        // Runs without an agent (eval's baselines) are refused the same way.
+        let dir = std::env::temp_dir().join(format!("run-removed-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let path = dir.join("run.toml");
+        std::fs::write(&path, &text).unwrap();
+        let error = load_sim(&path, &[]).unwrap_err();
+        std::fs::remove_dir_all(&dir).ok();
+        assert_eq!(error.field, "learner.validate_average_rounds");
+    }
 
     #[test]
     fn every_section_reports_file_field_message() {

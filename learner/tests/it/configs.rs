@@ -74,7 +74,10 @@ fn bounds_are_checked_with_the_field_and_range() {
     check("", &["run.learner_address=nowhere"], &["run.learner_address"]);
     check("", &["noise.sigma=-1.0"], &["noise.sigma"]);
     check("", &["learner.validate_rounds_kept=20000"], &["learner.validate_rounds_kept", "[0, 10000]"]);
-    check("", &["learner.validate_average_rounds=0"], &["learner.validate_average_rounds", "[1, 100]"]);
+    let removed = ["learner.validate_average_rounds", "this option was removed; delete it from the config"];
+    check("", &["learner.validate_average_rounds=1"], &removed);
+    check("", &["noise.sigma_min=0"], &["noise.sigma_min", "this option was removed"]);
+    check("", &["agent.guide_decay_updates=0"], &["agent.guide_decay_updates", "this option was removed"]);
     check("", &["learner.learning_rate_final_scale=0"], &["learner.learning_rate_final_scale", "(0, 1]"]);
     let schedule = ["learner.learning_rate_final_scale=0.1", "learner.wall_time_max_s=0"];
     check("", &schedule, &["learner.learning_rate_final_scale", "needs learner.wall_time_max_s"]);

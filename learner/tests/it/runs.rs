@@ -205,9 +205,7 @@ async fn the_update_bound_stops_a_run() {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn the_wall_time_stops_a_run_and_validation_keeps_the_best_policy() {
-    // Each round scores the mean actor over the newest 2 rounds.
-    let (run_dir, config, _) =
-        validated_run(&["learner.validate_metre_cost=0.01", "learner.validate_average_rounds=2"]).await;
+    let (run_dir, config, _) = validated_run(&["learner.validate_metre_cost=0.01"]).await;
     assert_eq!(read_summary(run_dir.path())["stop_reason"], "wall_time");
     assert!(read_summary(run_dir.path())["average"].is_null(), "learner.final_average_rounds is 1");
     assert!(!run_dir.path().join("average").exists());
@@ -233,7 +231,6 @@ async fn the_wall_time_stops_a_run_and_validation_keeps_the_best_policy() {
     let round_updates: Vec<u64> = rows.iter().map(|r| r.split(',').next().unwrap().parse().unwrap()).collect();
     let rounds: Vec<u64> = list_checkpoints(&run_dir.path().join("rounds")).unwrap().into_iter().map(|c| c.0).collect();
     assert_eq!(rounds, round_updates[round_updates.len() - 2..].to_vec(), "{log}");
-    // From the second round on the policy scored is a mean of two actors: it loads like any.
     for (_, path) in list_checkpoints(&run_dir.path().join("rounds")).unwrap() {
         load_agent(&config, &path);
     }
@@ -257,7 +254,7 @@ async fn the_average_policy_is_the_mean_of_the_newest_rounds() {
     let metres = json["average"]["metres_mean"].as_f64().expect("metres_mean is a number");
     assert!((metres - v.metres_mean).abs() <= 1e-12 * v.metres_mean, "the validation's numbers, flattened: {metres}");
     assert_eq!(json["average"]["last_round_updates"], average.last_round_updates);
-    // rounds/ holds the round actors (validate_average_rounds is 1); average/ exactly one
+    // rounds/ holds the round actors; average/ exactly one
     // checkpoint, tagged with the final update count.
     let rounds = list_checkpoints(&run_dir.path().join("rounds")).unwrap();
     assert_eq!(rounds.len(), 2);
