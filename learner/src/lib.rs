@@ -270,8 +270,16 @@ async fn log_progress(
 }
 
 /// `episodes 123/500 | mean return 12.3 | mean coverage 45.6 % | env steps/s 1234 | updates/s
-/// 456 | weight v789`, from two progress readings `elapsed_s` apart.
+/// 456 | weight v789`, from two progress readings `elapsed_s` apart; while the final selection
+/// runs, `final selection: candidate 3/14, 600/2800 episodes | episodes 123/500 | weight v789`.
 pub fn progress_line(previous: &Progress, current: &Progress, elapsed_s: f64, episode_budget: u64) -> String {
+    if let Some(f) = current.final_selection {
+        return format!(
+            "final selection: candidate {}/{}, {}/{} episodes | episodes {}/{} | weight v{}",
+            f.candidate, f.candidates, f.episodes_done, f.episodes_total, current.episodes, episode_budget,
+            current.weight_version
+        );
+    }
     let or_dash =
         |value: Option<f64>, scale: f64| value.map_or_else(|| "-".to_string(), |v| format!("{:.1}", v * scale));
     let steps_per_s = current.inserts_total.saturating_sub(previous.inserts_total) as f64 / elapsed_s;
@@ -291,4 +299,26 @@ pub fn progress_line(previous: &Progress, current: &Progress, elapsed_s: f64, ep
 /// The run directory's checkpoint folder.
 pub fn checkpoints_dir(run_dir: &Path) -> PathBuf {
     run_dir.join("checkpoints")
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::server::FinalSelectionProgress;
+
+    #[test]
+    fn the_progress_line_says_when_the_final_selection_runs() {
+        let before = Progress { updates: 10, inserts_total: 100, episodes: 4, weight_version: 9, ..Progress::default() };
+        let now = Progress { updates: 30, inserts_total: 300, mean_return: Some(1.5), ..before };
+        assert_eq!(
+            progress_line(&before, &now, 2.0, 500),
+            "episodes 4/500 | mean return 1.5 | mean coverage - % | env steps/s 100 | updates/s 10 | weight v9"
+        );
+        let selection = FinalSelectionProgress { candidate: 3, candidates: 14, episodes_done: 600, episodes_total: 2800 };
+        let selecting = Progress { final_selection: Some(selection), finished: true, ..now };
+        assert_eq!(
+            progress_line(&now, &selecting, 2.0, 500),
+            "final selection: candidate 3/14, 600/2800 episodes | episodes 4/500 | weight v9"
+        );
+    }
 }

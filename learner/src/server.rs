@@ -34,6 +34,21 @@ pub struct Progress {
     pub malformed_batches: u64,
     /// Whether the learner has stopped.
     pub finished: bool,
+    /// While the final selection scores its candidates: how far it is (`None` otherwise).
+    pub final_selection: Option<FinalSelectionProgress>,
+}
+
+/// How far the final selection (`learner.final_select_episodes`) is.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct FinalSelectionProgress {
+    /// The candidate being scored, 1-based.
+    pub candidate: u32,
+    /// Candidates in all.
+    pub candidates: u32,
+    /// Episodes done, of every candidate so far.
+    pub episodes_done: u64,
+    /// Episodes in all: candidates x `learner.final_select_episodes`.
+    pub episodes_total: u64,
 }
 
 /// The shared progress record.

@@ -19,7 +19,7 @@ use crate::batch::decode_batch;
 use crate::episodes::{EpisodeLog, StopWindow};
 use crate::feed::FeedEvent;
 use crate::metrics::LearnerMetrics;
-use crate::server::{Progress, SharedProgress};
+use crate::server::{FinalSelectionProgress, Progress, SharedProgress};
 use crate::StopHandle;
 
 /// Why the learner stopped.
@@ -358,13 +358,30 @@ impl Trainer {
             return Ok(None);
         }
         let started = Instant::now();
+        let per_candidate = learner.final_select_episodes as u64;
+        let progress = |update: &dyn Fn(&mut FinalSelectionProgress)| {
+            let mut progress = self.progress.lock().unwrap_or_else(|poisoned| poisoned.into_inner());
+            update(progress.final_selection.get_or_insert_with(Default::default));
+        };
         let scores = candidates
             .iter()
-            .map(|(_, updates, actor)| {
-                validator.evaluate_final(&Policy::from_actor(&self.config.agent, actor, *updates))
+            .enumerate()
+            .map(|(i, (_, updates, actor))| {
+                progress(&|p| {
+                    *p = FinalSelectionProgress {
+                        candidate: i as u32 + 1,
+                        candidates: candidates.len() as u32,
+                        episodes_done: i as u64 * per_candidate,
+                        episodes_total: candidates.len() as u64 * per_candidate,
+                    }
+                });
+                let policy = Policy::from_actor(&self.config.agent, actor, *updates);
+                validator.evaluate_final(&policy, &|| progress(&|p| p.episodes_done += 1))
             })
             .collect::<anyhow::Result<Vec<_>>>()
-            .context("scoring the final selection's candidates")?;
+            .context("scoring the final selection's candidates");
+        self.progress.lock().unwrap_or_else(|poisoned| poisoned.into_inner()).final_selection = None;
+        let scores = scores?;
         let seconds = started.elapsed().as_secs_f64();
         let (eligible, chosen) =
             crate::validate::pick_final(&scores, learner.final_select_coverage_slack).expect("candidates");
@@ -482,6 +499,7 @@ impl Trainer {
             inserts_total: self.inserts_total,
             malformed_batches: self.malformed_batches,
             finished,
+            final_selection: None,
         };
     }
 

@@ -171,22 +171,23 @@ impl Validator {
 
     /// Runs the round's episodes (in parallel) for `policy`.
     pub fn evaluate(&self, policy: &Policy) -> Result<Validation> {
-        self.evaluate_on(&self.seeds, policy)
+        self.evaluate_on(&self.seeds, policy, &|| {})
     }
 
     /// Runs the final selection's episodes (`learner.final_select_episodes`, in parallel) for
-    /// `policy`.
-    pub fn evaluate_final(&self, policy: &Policy) -> Result<Validation> {
-        self.evaluate_on(&self.final_seeds, policy)
+    /// `policy`, calling `episode_done` after each.
+    pub fn evaluate_final(&self, policy: &Policy, episode_done: &(dyn Fn() + Sync)) -> Result<Validation> {
+        self.evaluate_on(&self.final_seeds, policy, episode_done)
     }
 
-    fn evaluate_on(&self, seeds: &[u64], policy: &Policy) -> Result<Validation> {
+    fn evaluate_on(&self, seeds: &[u64], policy: &Policy, episode_done: &(dyn Fn() + Sync)) -> Result<Validation> {
         let results: Vec<Result<(f64, bool, f64)>> = seeds
             .par_iter()
             .map(|&seed| {
                 let mut env = Env::new(&self.sim, self.source.clone())?;
                 let mut controller = PolicyController::new(policy.clone());
                 let stats = sim::explore::run_episode(&mut env, seed, &Start::Random, &mut controller)?;
+                episode_done();
                 Ok((stats.coverage, stats.collided(), stats.distance_m))
             })
             .collect();
