@@ -33,10 +33,14 @@ impl ActorConfig {
     /// Loads and checks the run file for actor `actor_id`.
     pub fn load(path: &Path, overrides: &[String], actor_id: u32) -> Result<Self, ConfigError> {
         let config = RunConfig::load(path, overrides)?;
-        let error = |field: &str, message: String| ConfigError { file: config.file.clone(), field: field.into(), message };
+        let error =
+            |field: &str, message: String| ConfigError { file: config.file.clone(), field: field.into(), message };
         // The env steps (v, w) commands.
         if config.agent.action_dim != 2 {
-            return Err(error("agent.action_dim", format!("must be 2 (v, w) for the actor, got {}", config.agent.action_dim)));
+            return Err(error(
+                "agent.action_dim",
+                format!("must be 2 (v, w) for the actor, got {}", config.agent.action_dim),
+            ));
         }
         if actor_id >= config.run.actors_max {
             return Err(error(
@@ -65,8 +69,13 @@ mod tests {
     fn the_agent_bounds_must_be_the_policys_bounds() {
         load(&[], 0).expect("the default config");
         let error = load(&["robot.v_max_mps=0.3"], 0).unwrap_err().to_string();
-        assert!(error.ends_with("default.toml: agent.v_max_m_per_s: must equal robot.v_max_mps (0.3), got 0.4"), "{error}");
-        let error = load(&["agent.action_dim=1", "agent.guide_weight=0", "agent.guide_q_filter=false"], 0).unwrap_err().to_string();
+        assert!(
+            error.ends_with("default.toml: agent.v_max_m_per_s: must equal robot.v_max_mps (0.3), got 0.4"),
+            "{error}"
+        );
+        let error = load(&["agent.action_dim=1", "agent.guide_weight=0", "agent.guide_q_filter=false"], 0)
+            .unwrap_err()
+            .to_string();
         assert!(error.contains("agent.action_dim: must be 2 (v, w)"), "{error}");
     }
 

@@ -39,15 +39,11 @@ pub fn load(
 ) -> Result<LoadedRun> {
     let (checkpoint_path, checkpoint) = match (checkpoints.first(), run_dir) {
         (Some(path), _) => (path.clone(), run::checkpoint::read_checkpoint(path)?),
-        (None, Some(dir)) if dir.join("final").is_dir() => {
-            run::checkpoint::read_newest_checkpoint(&dir.join("final"))?
-        }
+        (None, Some(dir)) if dir.join("final").is_dir() => run::checkpoint::read_newest_checkpoint(&dir.join("final"))?,
         (None, Some(dir)) if dir.join("average").is_dir() => {
             run::checkpoint::read_newest_checkpoint(&dir.join("average"))?
         }
-        (None, Some(dir)) if dir.join("best").is_dir() => {
-            run::checkpoint::read_newest_checkpoint(&dir.join("best"))?
-        }
+        (None, Some(dir)) if dir.join("best").is_dir() => run::checkpoint::read_newest_checkpoint(&dir.join("best"))?,
         (None, Some(dir)) => run::checkpoint::read_newest_checkpoint(&dir.join("checkpoints"))?,
         (None, None) => bail!("a learned policy needs --run <dir> or --checkpoint <file>"),
     };

@@ -39,11 +39,11 @@ use tokio::task::JoinHandle;
 
 pub use trainer::{FinalSummary, LearnerSummary, StopReason, FINAL_SELECTION_HEADER};
 
-use run::checkpoint::{read_newest_checkpoint, CheckpointFileError};
 use crate::episodes::{EpisodeLog, StopWindow};
 use crate::feed::{run_feed, FeedConfig};
 use crate::server::{read_progress, LearnerService, Progress, SharedProgress};
 use crate::trainer::Trainer;
+use run::checkpoint::{read_newest_checkpoint, CheckpointFileError};
 
 /// Longest wait for the gRPC server to close after the weight streams were ended.
 const SERVER_SHUTDOWN_TIMEOUT: Duration = Duration::from_secs(10);
@@ -234,12 +234,7 @@ impl RunningLearner {
 }
 
 /// Runs the learner to its end: [`start`] then [`RunningLearner::wait`].
-pub async fn run(
-    config: RunConfig,
-    run_dir: &Path,
-    resume: bool,
-    stop: StopHandle,
-) -> anyhow::Result<LearnerSummary> {
+pub async fn run(config: RunConfig, run_dir: &Path, resume: bool, stop: StopHandle) -> anyhow::Result<LearnerSummary> {
     start(config, run_dir, resume, stop).await?.wait().await
 }
 
@@ -276,7 +271,12 @@ pub fn progress_line(previous: &Progress, current: &Progress, elapsed_s: f64, ep
     if let Some(f) = current.final_selection {
         return format!(
             "final selection: candidate {}/{}, {}/{} episodes | episodes {}/{} | weight v{}",
-            f.candidate, f.candidates, f.episodes_done, f.episodes_total, current.episodes, episode_budget,
+            f.candidate,
+            f.candidates,
+            f.episodes_done,
+            f.episodes_total,
+            current.episodes,
+            episode_budget,
             current.weight_version
         );
     }
@@ -308,13 +308,15 @@ mod tests {
 
     #[test]
     fn the_progress_line_says_when_the_final_selection_runs() {
-        let before = Progress { updates: 10, inserts_total: 100, episodes: 4, weight_version: 9, ..Progress::default() };
+        let before =
+            Progress { updates: 10, inserts_total: 100, episodes: 4, weight_version: 9, ..Progress::default() };
         let now = Progress { updates: 30, inserts_total: 300, mean_return: Some(1.5), ..before };
         assert_eq!(
             progress_line(&before, &now, 2.0, 500),
             "episodes 4/500 | mean return 1.5 | mean coverage - % | env steps/s 100 | updates/s 10 | weight v9"
         );
-        let selection = FinalSelectionProgress { candidate: 3, candidates: 14, episodes_done: 600, episodes_total: 2800 };
+        let selection =
+            FinalSelectionProgress { candidate: 3, candidates: 14, episodes_done: 600, episodes_total: 2800 };
         let selecting = Progress { final_selection: Some(selection), finished: true, ..now };
         assert_eq!(
             progress_line(&now, &selecting, 2.0, 500),

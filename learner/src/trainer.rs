@@ -10,9 +10,9 @@ use ddpg::burn::module::Module;
 use ddpg::{average_modules, Actor, Agent, Minibatch, Policy};
 use proto::sections::LearnerSection;
 use proto::v1::Weights;
-use serde::Serialize;
 use run::checkpoint::{write_checkpoint, LearnerCheckpoint};
 use run::RunConfig;
+use serde::Serialize;
 use tokio::sync::{mpsc, watch};
 
 use crate::batch::decode_batch;

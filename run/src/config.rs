@@ -195,7 +195,8 @@ pub fn check_agent_matches_sim(
     if agent.action_dim != 2 {
         return Err(refuse("guide actions are (v, w): needs agent.action_dim = 2"));
     }
-    let why = "the guide actions come from the frontier features: set observation.frontier = true or agent.guide_weight = 0";
+    let why =
+        "the guide actions come from the frontier features: set observation.frontier = true or agent.guide_weight = 0";
     Ok(Some(FeatureGuide::new(sim).ok_or_else(|| refuse(why))?))
 }
 

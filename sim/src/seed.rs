@@ -94,7 +94,8 @@ mod tests {
             .chain(FINAL_SELECTION_SEED_INDEX..FINAL_SELECTION_SEED_INDEX + 10_000)
             .map(validation_seed)
             .collect();
-        let held_out: HashSet<u64> = [1, 2, 42].iter().flat_map(|&s| (0..1_000).map(move |i| held_out_seed(s, i))).collect();
+        let held_out: HashSet<u64> =
+            [1, 2, 42].iter().flat_map(|&s| (0..1_000).map(move |i| held_out_seed(s, i))).collect();
         assert_eq!(validation.len(), 20_000, "distinct validation seeds");
         assert_eq!(training.len(), 4 * 4 * 4 * 500, "distinct training seeds");
         assert!(training.iter().all(|s| s & HELD_OUT_SEED_BIT == 0));

@@ -5,12 +5,12 @@
 use std::path::Path;
 
 use ddpg::Policy;
-use run::checkpoint::list_checkpoints;
 use learner::episodes::CSV_HEADER;
 use learner::{StopHandle, StopReason};
-use run::RunConfig;
 use proto::v1::learner_client::LearnerClient;
 use proto::v1::{StatusRequest, WeightsRequest};
+use run::checkpoint::list_checkpoints;
+use run::RunConfig;
 
 use crate::fake_replay;
 
