@@ -2,23 +2,22 @@
 //! updates on a dedicated thread, broadcasts versioned actor weights over gRPC (latest wins),
 //! writes checkpoints and the episode log, and stops by the paper's rules.
 //!
-//! - [`config`]: the run file's sections, checked, and the agent-versus-simulator check.
 //! - [`feed`]: the replay `Sample` stream, reconnecting with bounded backoff.
 //! - [`priorities`]: prioritised replay's |TD errors| back to replay (bounded queue, merged calls).
 //! - [`batch`]: `SampleBatch` bytes into a ddpg `Minibatch`, every length checked.
 //! - [`trainer`]: the update loop, the stop rules, `learner-summary.json`.
 //! - [`server`]: the `Learner` gRPC service (weights stream, status).
-//! - [`checkpoint`]: the framed checkpoint files and `--resume`.
 //! - [`episodes`]: `episodes.csv` and the stop window.
 //! - [`metrics`]: the Prometheus metrics of the update thread and the feed.
+//!
+//! The run file ([`run::RunConfig`]), the checkpoint files ([`run::checkpoint`], read back by
+//! `--resume`) and the validation's policy controller are the `run` crate's.
 //!
 //! Entry point: [`start`] (then [`RunningLearner::wait`]) or [`run`]. Files left in the run
 //! directory: `learner-config.toml`, `episodes.csv`, `checkpoints/ckpt-<updates>.bin`,
 //! `learner-summary.json`.
 
 pub mod batch;
-pub mod checkpoint;
-pub mod config;
 pub mod episodes;
 pub mod feed;
 pub mod metrics;
@@ -34,17 +33,17 @@ use std::time::Duration;
 
 use anyhow::Context;
 use ddpg::Agent;
+use run::RunConfig;
 use tokio::sync::{mpsc, oneshot, watch};
 use tokio::task::JoinHandle;
 
-pub use config::{ConfigError, LearnerConfig};
 pub use trainer::{FinalSummary, LearnerSummary, StopReason, FINAL_SELECTION_HEADER};
 
-use crate::checkpoint::read_newest_checkpoint;
 use crate::episodes::{EpisodeLog, StopWindow};
 use crate::feed::{run_feed, FeedConfig};
 use crate::server::{read_progress, LearnerService, Progress, SharedProgress};
 use crate::trainer::Trainer;
+use run::checkpoint::{read_newest_checkpoint, CheckpointFileError};
 
 /// Longest wait for the gRPC server to close after the weight streams were ended.
 const SERVER_SHUTDOWN_TIMEOUT: Duration = Duration::from_secs(10);
@@ -97,7 +96,7 @@ pub struct RunningLearner {
 }
 
 /// Loads the agent and the counters: from the newest checkpoint when resuming, fresh otherwise.
-fn initial_state(config: &LearnerConfig, run_dir: &Path, resume: bool) -> anyhow::Result<(Agent, u64, StopWindow)> {
+fn initial_state(config: &RunConfig, run_dir: &Path, resume: bool) -> anyhow::Result<(Agent, u64, StopWindow)> {
     let window_len = config.learner.stop_window_episodes as usize;
     if !resume {
         let agent = Agent::new(&config.agent, &config.noise).context("creating the agent")?;
@@ -105,7 +104,7 @@ fn initial_state(config: &LearnerConfig, run_dir: &Path, resume: bool) -> anyhow
     }
     let (path, saved) = read_newest_checkpoint(&run_dir.join("checkpoints"))?;
     let agent = Agent::from_checkpoint_bytes(&config.agent, &config.noise, &saved.agent)
-        .map_err(|error| checkpoint::CheckpointFileError::Agent { path: path.clone(), error })?;
+        .map_err(|error| CheckpointFileError::Agent { path: path.clone(), error })?;
     anyhow::ensure!(
         agent.update_count() == saved.updates,
         "checkpoint {}: learner counters say {} updates, the agent state {}",
@@ -122,7 +121,7 @@ fn initial_state(config: &LearnerConfig, run_dir: &Path, resume: bool) -> anyhow
 /// [`RunningLearner::local_addr`]), starts the replay feed, the update thread and the progress
 /// log. Must be called inside a tokio runtime.
 pub async fn start(
-    config: LearnerConfig,
+    config: RunConfig,
     run_dir: &Path,
     resume: bool,
     stop: StopHandle,
@@ -158,12 +157,7 @@ pub async fn start(
     );
     tracing::info!(address = %local_addr, "learner serving weights");
 
-    let validator = {
-        let sim =
-            sim::config::SimConfig::from_toml_str(&config.resolved_toml, &config.file, proto::sections::ALL_SECTIONS)?;
-        let base_dir = Path::new(&config.file).parent().unwrap_or(Path::new(".")).to_path_buf();
-        validate::Validator::new(sim, &base_dir, &config.learner, run_dir)?
-    };
+    let validator = validate::Validator::new(config.sim.clone(), &config.base_dir(), &config.learner, run_dir)?;
     let priorities = if config.replay.priority_exponent > 0.0 {
         Some(priorities::spawn(&config.run.replay_address, message_bytes_max, stop.subscribe())?)
     } else {
@@ -240,12 +234,7 @@ impl RunningLearner {
 }
 
 /// Runs the learner to its end: [`start`] then [`RunningLearner::wait`].
-pub async fn run(
-    config: LearnerConfig,
-    run_dir: &Path,
-    resume: bool,
-    stop: StopHandle,
-) -> anyhow::Result<LearnerSummary> {
+pub async fn run(config: RunConfig, run_dir: &Path, resume: bool, stop: StopHandle) -> anyhow::Result<LearnerSummary> {
     start(config, run_dir, resume, stop).await?.wait().await
 }
 
@@ -276,8 +265,21 @@ async fn log_progress(
 }
 
 /// `episodes 123/500 | mean return 12.3 | mean coverage 45.6 % | env steps/s 1234 | updates/s
-/// 456 | weight v789`, from two progress readings `elapsed_s` apart.
+/// 456 | weight v789`, from two progress readings `elapsed_s` apart; while the final selection
+/// runs, `final selection: candidate 3/14, 600/2800 episodes | episodes 123/500 | weight v789`.
 pub fn progress_line(previous: &Progress, current: &Progress, elapsed_s: f64, episode_budget: u64) -> String {
+    if let Some(f) = current.final_selection {
+        return format!(
+            "final selection: candidate {}/{}, {}/{} episodes | episodes {}/{} | weight v{}",
+            f.candidate,
+            f.candidates,
+            f.episodes_done,
+            f.episodes_total,
+            current.episodes,
+            episode_budget,
+            current.weight_version
+        );
+    }
     let or_dash =
         |value: Option<f64>, scale: f64| value.map_or_else(|| "-".to_string(), |v| format!("{:.1}", v * scale));
     let steps_per_s = current.inserts_total.saturating_sub(previous.inserts_total) as f64 / elapsed_s;
@@ -297,4 +299,28 @@ pub fn progress_line(previous: &Progress, current: &Progress, elapsed_s: f64, ep
 /// The run directory's checkpoint folder.
 pub fn checkpoints_dir(run_dir: &Path) -> PathBuf {
     run_dir.join("checkpoints")
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::server::FinalSelectionProgress;
+
+    #[test]
+    fn the_progress_line_says_when_the_final_selection_runs() {
+        let before =
+            Progress { updates: 10, inserts_total: 100, episodes: 4, weight_version: 9, ..Progress::default() };
+        let now = Progress { updates: 30, inserts_total: 300, mean_return: Some(1.5), ..before };
+        assert_eq!(
+            progress_line(&before, &now, 2.0, 500),
+            "episodes 4/500 | mean return 1.5 | mean coverage - % | env steps/s 100 | updates/s 10 | weight v9"
+        );
+        let selection =
+            FinalSelectionProgress { candidate: 3, candidates: 14, episodes_done: 600, episodes_total: 2800 };
+        let selecting = Progress { final_selection: Some(selection), finished: true, ..now };
+        assert_eq!(
+            progress_line(&now, &selecting, 2.0, 500),
+            "final selection: candidate 3/14, 600/2800 episodes | episodes 4/500 | weight v9"
+        );
+    }
 }

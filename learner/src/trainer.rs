@@ -10,16 +10,16 @@ use ddpg::burn::module::Module;
 use ddpg::{average_modules, Actor, Agent, Minibatch, Policy};
 use proto::sections::LearnerSection;
 use proto::v1::Weights;
+use run::checkpoint::{write_checkpoint, LearnerCheckpoint};
+use run::RunConfig;
 use serde::Serialize;
 use tokio::sync::{mpsc, watch};
 
 use crate::batch::decode_batch;
-use crate::checkpoint::{write_checkpoint, LearnerCheckpoint};
-use crate::config::LearnerConfig;
 use crate::episodes::{EpisodeLog, StopWindow};
 use crate::feed::FeedEvent;
 use crate::metrics::LearnerMetrics;
-use crate::server::{Progress, SharedProgress};
+use crate::server::{FinalSelectionProgress, Progress, SharedProgress};
 use crate::StopHandle;
 
 /// Why the learner stopped.
@@ -138,7 +138,7 @@ pub fn stop_rule(learner: &LearnerSection, episodes: u64, window: &StopWindow, u
 
 /// The update thread's state.
 pub struct Trainer {
-    config: LearnerConfig,
+    config: RunConfig,
     agent: Agent,
     episodes: u64,
     window: StopWindow,
@@ -153,8 +153,8 @@ pub struct Trainer {
     metrics: LearnerMetrics,
     started: Instant,
     validator: Option<crate::validate::Validator>,
-    /// The update count and the actor at the newest validation rounds, as many as the larger of
-    /// `learner.validate_average_rounds` and `learner.final_average_rounds` (empty when both are 1).
+    /// The update count and the actor at the newest `learner.final_average_rounds` validation
+    /// rounds (empty when it is 1).
     round_actors: VecDeque<(u64, Actor)>,
     /// Prioritised replay: where each update's |TD errors| go (`None` with uniform replay).
     priorities: Option<crate::priorities::PrioritySender>,
@@ -167,7 +167,7 @@ impl Trainer {
     /// A trainer continuing from `agent` with `episodes` counted and the stop `window`.
     #[allow(clippy::too_many_arguments)]
     pub fn new(
-        config: LearnerConfig,
+        config: RunConfig,
         agent: Agent,
         episodes: u64,
         window: StopWindow,
@@ -220,23 +220,15 @@ impl Trainer {
         if !self.validator.as_ref().is_some_and(|v| v.due()) {
             return Ok(());
         }
-        let learner = &self.config.learner;
-        let keep = learner.validate_average_rounds.max(learner.final_average_rounds) as usize;
+        let keep = self.config.learner.final_average_rounds as usize;
         if keep > 1 {
             self.round_actors.push_back((self.agent.update_count(), self.agent.actor().valid()));
             while self.round_actors.len() > keep {
                 self.round_actors.pop_front();
             }
         }
-        // The policy scored: the round's own actor, or with validate_average_rounds = N > 1 the
-        // mean of the actor over the newest N rounds.
-        let (policy, checkpoint) = match self.mean_of_newest(self.config.learner.validate_average_rounds) {
-            None => (self.agent.policy(), self.checkpoint_state(None)?),
-            Some((mean, _, _)) => {
-                let policy = Policy::from_actor(&self.config.agent, &mean, self.agent.update_count());
-                (policy, self.checkpoint_state(Some(&mean))?)
-            }
-        };
+        // The policy scored: the round's own actor.
+        let (policy, checkpoint) = (self.agent.policy(), self.checkpoint_state(None)?);
         let elapsed_s = self.started.elapsed().as_secs_f64();
         let validator = self.validator.as_mut().expect("checked");
         let (v, best) = validator.round(&policy, elapsed_s, || Ok(checkpoint))?;
@@ -349,7 +341,7 @@ impl Trainer {
         let best_dir = self.run_dir.join("best");
         let mut best_updates = None;
         if best_dir.is_dir() {
-            let (path, saved) = crate::checkpoint::read_newest_checkpoint(&best_dir)?;
+            let (path, saved) = run::checkpoint::read_newest_checkpoint(&best_dir)?;
             let agent = Agent::from_checkpoint_bytes(&self.config.agent, &self.config.noise, &saved.agent)
                 .with_context(|| format!("reading the best round's policy {}", path.display()))?;
             best_updates = Some(saved.updates);
@@ -357,8 +349,8 @@ impl Trainer {
         }
         let oldest = self.round_actors.len().saturating_sub(learner.final_average_rounds as usize);
         for (updates, actor) in self.round_actors.range(oldest..) {
-            // The best round's own actor is already in (as `best`) unless rounds score means.
-            if learner.validate_average_rounds > 1 || best_updates != Some(*updates) {
+            // The best round's own actor is already in (as `best`).
+            if best_updates != Some(*updates) {
                 candidates.push(("round", *updates, actor.clone()));
             }
         }
@@ -366,13 +358,30 @@ impl Trainer {
             return Ok(None);
         }
         let started = Instant::now();
+        let per_candidate = learner.final_select_episodes as u64;
+        let progress = |update: &dyn Fn(&mut FinalSelectionProgress)| {
+            let mut progress = self.progress.lock().unwrap_or_else(|poisoned| poisoned.into_inner());
+            update(progress.final_selection.get_or_insert_with(Default::default));
+        };
         let scores = candidates
             .iter()
-            .map(|(_, updates, actor)| {
-                validator.evaluate_final(&Policy::from_actor(&self.config.agent, actor, *updates))
+            .enumerate()
+            .map(|(i, (_, updates, actor))| {
+                progress(&|p| {
+                    *p = FinalSelectionProgress {
+                        candidate: i as u32 + 1,
+                        candidates: candidates.len() as u32,
+                        episodes_done: i as u64 * per_candidate,
+                        episodes_total: candidates.len() as u64 * per_candidate,
+                    }
+                });
+                let policy = Policy::from_actor(&self.config.agent, actor, *updates);
+                validator.evaluate_final(&policy, &|| progress(&|p| p.episodes_done += 1))
             })
             .collect::<anyhow::Result<Vec<_>>>()
-            .context("scoring the final selection's candidates")?;
+            .context("scoring the final selection's candidates");
+        self.progress.lock().unwrap_or_else(|poisoned| poisoned.into_inner()).final_selection = None;
+        let scores = scores?;
         let seconds = started.elapsed().as_secs_f64();
         let (eligible, chosen) =
             crate::validate::pick_final(&scores, learner.final_select_coverage_slack).expect("candidates");
@@ -490,6 +499,7 @@ impl Trainer {
             inserts_total: self.inserts_total,
             malformed_batches: self.malformed_batches,
             finished,
+            final_selection: None,
         };
     }
 
@@ -525,7 +535,7 @@ impl Trainer {
         if self.minibatch.is_empty() || stop.is_requested() || self.stop_reason().is_some() {
             return Ok(());
         }
-        // decode_batch cleared the guide; with guide_weight 0 there is none to fill.
+        // decode_batch cleared the guide; with a guide weight of 0 there is none to fill.
         if let Some(guide) = self.config.guide.as_ref().filter(|_| self.agent.guide_weight() > 0.0) {
             // With the Q-filter the critic, not the path-behind rule, decides where turning
             // towards the path is worth cloning.

@@ -5,17 +5,18 @@
 use std::path::Path;
 
 use ddpg::Policy;
-use learner::checkpoint::list_checkpoints;
 use learner::episodes::CSV_HEADER;
-use learner::{LearnerConfig, StopHandle, StopReason};
+use learner::{StopHandle, StopReason};
 use proto::v1::learner_client::LearnerClient;
 use proto::v1::{StatusRequest, WeightsRequest};
+use run::checkpoint::list_checkpoints;
+use run::RunConfig;
 
 use crate::fake_replay;
 
-fn config(replay: std::net::SocketAddr, overrides: &[&str]) -> LearnerConfig {
+fn config(replay: std::net::SocketAddr, overrides: &[&str]) -> RunConfig {
     let overrides: Vec<String> = overrides.iter().map(|s| s.to_string()).collect();
-    LearnerConfig::parse(&crate::tiny_config_text(&replay.to_string()), "run.toml", &overrides).unwrap()
+    RunConfig::parse(&crate::tiny_config_text(&replay.to_string()), "run.toml", &overrides).unwrap()
 }
 
 async fn client(address: std::net::SocketAddr) -> LearnerClient<tonic::transport::Channel> {
@@ -36,7 +37,7 @@ fn episode_rows(run_dir: &Path) -> Vec<String> {
 
 /// A 3.5 s run against the fake replay with validation every second on 2 small rooms (the tiny
 /// config's 4-beam robot, 20 steps), 2 rounds kept in rounds/, and `overrides` on top.
-async fn validated_run(overrides: &[&str]) -> (tempfile::TempDir, LearnerConfig, learner::LearnerSummary) {
+async fn validated_run(overrides: &[&str]) -> (tempfile::TempDir, RunConfig, learner::LearnerSummary) {
     validated_run_in(tempfile::tempdir().unwrap(), overrides).await
 }
 
@@ -44,7 +45,7 @@ async fn validated_run(overrides: &[&str]) -> (tempfile::TempDir, LearnerConfig,
 async fn validated_run_in(
     run_dir: tempfile::TempDir,
     overrides: &[&str],
-) -> (tempfile::TempDir, LearnerConfig, learner::LearnerSummary) {
+) -> (tempfile::TempDir, RunConfig, learner::LearnerSummary) {
     let (replay, controls) = fake_replay::start(4).await;
     controls.gate.send_replace(true);
     let mut all = vec![
@@ -64,13 +65,13 @@ async fn validated_run_in(
 }
 
 /// The agent in a checkpoint file of a run with `config`.
-fn load_agent(config: &LearnerConfig, path: &Path) -> ddpg::Agent {
-    let checkpoint = learner::checkpoint::read_checkpoint(path).unwrap();
+fn load_agent(config: &RunConfig, path: &Path) -> ddpg::Agent {
+    let checkpoint = run::checkpoint::read_checkpoint(path).unwrap();
     ddpg::Agent::from_checkpoint_bytes(&config.agent, &config.noise, &checkpoint.agent).unwrap()
 }
 
 /// `policy`'s actions for three fixed observations: equal for equal actors.
-fn probe_actions(config: &LearnerConfig, mut policy: Policy) -> Vec<f32> {
+fn probe_actions(config: &RunConfig, mut policy: Policy) -> Vec<f32> {
     let (obs_dim, n) = (config.agent.obs_dim, 3);
     let obs: Vec<f32> = (0..obs_dim * n).map(|i| (i % 5) as f32 / 5.0).collect();
     let mut out = vec![0.0; n * config.agent.action_dim];
@@ -158,7 +159,7 @@ async fn a_run_broadcasts_weights_stops_on_the_episode_budget_and_resumes() {
     assert_eq!(episode_rows(run_dir).len() as u64, summary.episodes);
 }
 
-fn config_for_resume(replay: std::net::SocketAddr) -> LearnerConfig {
+fn config_for_resume(replay: std::net::SocketAddr) -> RunConfig {
     config(replay, &["learner.episode_budget=1000"])
 }
 
@@ -204,9 +205,7 @@ async fn the_update_bound_stops_a_run() {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn the_wall_time_stops_a_run_and_validation_keeps_the_best_policy() {
-    // Each round scores the mean actor over the newest 2 rounds.
-    let (run_dir, config, _) =
-        validated_run(&["learner.validate_metre_cost=0.01", "learner.validate_average_rounds=2"]).await;
+    let (run_dir, config, _) = validated_run(&["learner.validate_metre_cost=0.01"]).await;
     assert_eq!(read_summary(run_dir.path())["stop_reason"], "wall_time");
     assert!(read_summary(run_dir.path())["average"].is_null(), "learner.final_average_rounds is 1");
     assert!(!run_dir.path().join("average").exists());
@@ -232,7 +231,6 @@ async fn the_wall_time_stops_a_run_and_validation_keeps_the_best_policy() {
     let round_updates: Vec<u64> = rows.iter().map(|r| r.split(',').next().unwrap().parse().unwrap()).collect();
     let rounds: Vec<u64> = list_checkpoints(&run_dir.path().join("rounds")).unwrap().into_iter().map(|c| c.0).collect();
     assert_eq!(rounds, round_updates[round_updates.len() - 2..].to_vec(), "{log}");
-    // From the second round on the policy scored is a mean of two actors: it loads like any.
     for (_, path) in list_checkpoints(&run_dir.path().join("rounds")).unwrap() {
         load_agent(&config, &path);
     }
@@ -256,7 +254,7 @@ async fn the_average_policy_is_the_mean_of_the_newest_rounds() {
     let metres = json["average"]["metres_mean"].as_f64().expect("metres_mean is a number");
     assert!((metres - v.metres_mean).abs() <= 1e-12 * v.metres_mean, "the validation's numbers, flattened: {metres}");
     assert_eq!(json["average"]["last_round_updates"], average.last_round_updates);
-    // rounds/ holds the round actors (validate_average_rounds is 1); average/ exactly one
+    // rounds/ holds the round actors; average/ exactly one
     // checkpoint, tagged with the final update count.
     let rounds = list_checkpoints(&run_dir.path().join("rounds")).unwrap();
     assert_eq!(rounds.len(), 2);
