@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# The project's one test command (README "Commands"; .ci/run calls exactly this): installs what
+# The project's one test command (README "Quick start"; .ci/run calls exactly this): installs what
 # the tests need and is missing, then runs every test of the workspace.
 #   deploy/test.sh [extra cargo test arguments]
 # Needs the Rust toolchain. The metrics end-to-end test runs a real Prometheus server: when no

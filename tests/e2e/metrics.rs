@@ -4,8 +4,8 @@
 //! role and actor labels, that env steps and learner updates rose, that the policy-lag histogram
 //! has samples, and that every query of `deploy/grafana-dashboard.json` is valid and has data.
 //!
-//! Prometheus must be installed (`.ci/run` installs Debian's package): without it this test
-//! fails, unless `EXPLORE_SKIP_PROMETHEUS=1` says to skip it.
+//! Prometheus must be installed (`deploy/test.sh`, the test command, installs Debian's package):
+//! without it this test fails, unless `EXPLORE_SKIP_PROMETHEUS=1` says to skip it.
 
 use super::harness::*;
 use std::io::{Read, Write};
@@ -77,7 +77,7 @@ fn prometheus_scrapes_every_process_of_a_run() {
         }
         panic!(
             "this test needs the `prometheus` binary on PATH or at /usr/bin/prometheus \
-             (apt-get install prometheus; .ci/run installs it); set EXPLORE_SKIP_PROMETHEUS=1 to skip it"
+             (apt-get install prometheus; deploy/test.sh installs it); set EXPLORE_SKIP_PROMETHEUS=1 to skip it"
         );
     }
     let _machine = shared();
