@@ -23,6 +23,7 @@ pub mod feed;
 pub mod metrics;
 pub mod priorities;
 pub mod server;
+pub mod stop;
 pub mod trainer;
 pub mod validate;
 
@@ -37,6 +38,7 @@ use run::RunConfig;
 use tokio::sync::{mpsc, oneshot, watch};
 use tokio::task::JoinHandle;
 
+pub use stop::StopHandle;
 pub use trainer::{FinalSummary, LearnerSummary, StopReason, FINAL_SELECTION_HEADER};
 
 use crate::episodes::{EpisodeLog, StopWindow};
@@ -47,41 +49,6 @@ use run::checkpoint::{read_newest_checkpoint, CheckpointFileError};
 
 /// Longest wait for the gRPC server to close after the weight streams were ended.
 const SERVER_SHUTDOWN_TIMEOUT: Duration = Duration::from_secs(10);
-
-/// A request to stop (SIGTERM, SIGINT, or a test): the update thread finishes its current
-/// update, writes the checkpoint and the summary (stop reason `signal`) and the learner exits.
-#[derive(Debug, Clone)]
-pub struct StopHandle {
-    sender: Arc<watch::Sender<bool>>,
-}
-
-impl Default for StopHandle {
-    fn default() -> Self {
-        Self::new()
-    }
-}
-
-impl StopHandle {
-    /// A handle with no stop requested.
-    pub fn new() -> Self {
-        Self { sender: Arc::new(watch::channel(false).0) }
-    }
-
-    /// Requests the stop (idempotent).
-    pub fn request(&self) {
-        self.sender.send_replace(true);
-    }
-
-    /// Whether a stop was requested.
-    pub fn is_requested(&self) -> bool {
-        *self.sender.borrow()
-    }
-
-    /// A receiver that turns true on the request.
-    pub fn subscribe(&self) -> watch::Receiver<bool> {
-        self.sender.subscribe()
-    }
-}
 
 /// A started learner: the gRPC server is listening and the update thread is running.
 #[derive(Debug)]

@@ -20,7 +20,7 @@ use crate::episodes::{EpisodeLog, StopWindow};
 use crate::feed::FeedEvent;
 use crate::metrics::LearnerMetrics;
 use crate::server::{FinalSelectionProgress, Progress, SharedProgress};
-use crate::StopHandle;
+use crate::stop::StopHandle;
 
 /// Why the learner stopped.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]

@@ -1,5 +1,5 @@
 //! Simulator configuration: one serde struct per section of the TOML file, defaults from the
-//! paper (../shared/paper.md), every field with its unit, and range checks that name the file,
+//! paper (docs/paper.md), every field with its unit, and range checks that name the file,
 //! the field and the allowed range.
 //!
 //! The run's TOML file is shared by every process; the simulator owns the sections

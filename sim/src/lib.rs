@@ -1,4 +1,4 @@
-//! The exploration world of the paper (../shared/paper.md): ground-truth maps (built-in, ROS
+//! The exploration world of the paper (docs/paper.md): ground-truth maps (built-in, ROS
 //! map_server files, procedural), a differential-drive robot with a 50-beam laser, the
 //! occupancy map it builds, the occupancy reward of Eq. 9 and the episode rules.
 //!
