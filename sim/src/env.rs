@@ -6,16 +6,16 @@
 //! `bump_identical_poses` identical poses, explored at `explored_coverage`, truncated at
 //! `max_steps`). No I/O, no allocation per step, deterministic given the reset seed.
 
+use crate::config::ProceduralConfig;
 use crate::config::{FrontierGoal, RobotConfig, SimConfig, StartConfig, FRONTIER_FEATURES, PREVIOUS_ACTION_FEATURES};
 use crate::follow::Sensing;
 use crate::grid::{GridError, GroundTruth};
 use crate::laser::{cast, BeamLayout};
+use crate::maps;
 use crate::occupancy::OccupancyMap;
 use crate::plan::{GoalProgress, Planner};
 use crate::reward::{reward, RewardInputs};
 use crate::robot::{drive, pose, CollisionGrid, Pose};
-use crate::config::ProceduralConfig;
-use crate::maps;
 use nalgebra::Point2;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
