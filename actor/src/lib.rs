@@ -294,8 +294,9 @@ pub fn run(config: ActorConfig, run_dir: PathBuf, stop: Arc<AtomicBool>) -> Resu
 
         // One batched policy call, noise per env.
         batch.observations(&mut observations);
-        let random =
-            summary.env_steps < config.actor.random_steps || (!have_weights && config.actor.initial_policy == "random");
+        // A (re)started actor of a run past its warm-up acts with the policy at once.
+        let random = (summary.env_steps < config.actor.random_steps && !mailbox.warmup_done())
+            || (!have_weights && config.actor.initial_policy == "random");
         if random {
             for a in actions.chunks_exact_mut(2) {
                 for (value, (low, high)) in a.iter_mut().zip(&bounds) {

@@ -17,6 +17,8 @@ pub struct Mailbox {
     slot: Arc<Mutex<Option<Vec<u8>>>>,
     /// Newest version put in the mailbox (0 = none yet).
     newest: Arc<AtomicU64>,
+    /// Latched once a frame said the run's random warm-up is over.
+    warmup_done: Arc<AtomicBool>,
     /// Broadcast latencies (learner publication to receipt here), microseconds; the first
     /// `LATENCIES_MAX` only.
     latencies_us: Arc<Mutex<Vec<u64>>>,
@@ -30,6 +32,7 @@ impl Default for Mailbox {
         Self {
             slot: Arc::default(),
             newest: Arc::default(),
+            warmup_done: Arc::default(),
             latencies_us: Arc::default(),
             latency_histogram: metrics::histogram!(crate::metrics::BROADCAST_LATENCY_SECONDS),
         }
@@ -72,6 +75,16 @@ impl Mailbox {
         let at = |q: f64| latencies[((latencies.len() - 1) as f64 * q).round() as usize];
         Some((at(0.5), at(0.99)))
     }
+    /// Latches that the run's random warm-up is over (a frame's `warmup_done`).
+    pub fn set_warmup_done(&self) {
+        self.warmup_done.store(true, Ordering::Relaxed);
+    }
+
+    /// Whether a frame said the run's random warm-up is over.
+    pub fn warmup_done(&self) -> bool {
+        self.warmup_done.load(Ordering::Relaxed)
+    }
+
     /// Takes the waiting frame, if any.
     pub fn take(&self) -> Option<Vec<u8>> {
         self.slot.lock().expect("mailbox lock").take()
@@ -146,10 +159,7 @@ async fn subscribe_once(
     stop: &AtomicBool,
     opened: &mut (dyn FnMut() + Send),
 ) -> Result<bool> {
-    let channel = tonic::transport::Endpoint::from_shared(address.to_string())?
-        .connect_timeout(Duration::from_secs(2))
-        .connect()
-        .await?;
+    let channel = proto::grpc::endpoint(address, Duration::from_secs(2))?.connect().await?;
     let mut client = LearnerClient::new(channel).max_decoding_message_size(message_bytes_max);
     let request = WeightsRequest { actor_id, have_version: mailbox.newest_version() };
     let mut stream = client.subscribe_weights(request).await?.into_inner();
@@ -163,6 +173,9 @@ async fn subscribe_once(
         match next {
             Err(_) => continue, // no new weights yet: re-check stop
             Ok(Ok(Some(weights))) => {
+                if weights.warmup_done {
+                    mailbox.set_warmup_done();
+                }
                 mailbox.put(weights.version, weights.frame.to_vec(), weights.published_unix_ns);
                 received = true;
             }

@@ -306,6 +306,24 @@ impl Agent {
         &self.target_critic
     }
 
+    /// Whether every parameter of the online actor and critic is finite: the learner's
+    /// divergence guard reads it before it broadcasts or checkpoints.
+    pub fn is_finite(&self) -> bool {
+        crate::readback::module_is_finite(&self.actor) && crate::readback::module_is_finite(&self.critic)
+    }
+
+    /// Fault injection for the divergence guard's tests: every online actor parameter becomes
+    /// NaN, as after a diverged update.
+    pub fn poison_actor(&mut self) {
+        struct Poison;
+        impl ModuleMapper for Poison {
+            fn map_float<const D: usize>(&mut self, param: Param<Tensor<D>>) -> Param<Tensor<D>> {
+                param.map(|value| value.mul_scalar(f32::NAN))
+            }
+        }
+        self.actor = self.actor.clone().map(&mut Poison);
+    }
+
     /// A fast plain policy holding a copy of the online actor's current weights.
     pub fn policy(&self) -> Policy {
         Policy::from_actor(&self.config, &self.actor.valid(), self.update_count)

@@ -92,9 +92,30 @@ impl Policy {
     }
 
     /// A policy decoded from a weights frame (see [`weights`]) made for `config`.
+    /// A frame holding a NaN or an infinity is refused ([`WeightsError::NonFinite`]).
     pub fn from_weights(config: &AgentConfig, bytes: &[u8]) -> Result<Self, WeightsError> {
         let (version, actor) = weights::decode_actor(config, bytes)?;
-        Ok(Self::from_actor(config, &actor, version))
+        let policy = Self::from_actor(config, &actor, version);
+        match policy.non_finite_tensor() {
+            Some(tensor) => Err(WeightsError::NonFinite { tensor }),
+            None => Ok(policy),
+        }
+    }
+
+    /// The first layer tensor holding a NaN or an infinity, if any.
+    pub fn non_finite_tensor(&self) -> Option<&'static str> {
+        let finite = |values: &[f32]| values.iter().all(|v| v.is_finite());
+        [
+            ("hidden_1.weight", &self.hidden_1.weights),
+            ("hidden_1.bias", &self.hidden_1.biases),
+            ("hidden_2.weight", &self.hidden_2.weights),
+            ("hidden_2.bias", &self.hidden_2.biases),
+            ("output.weight", &self.output.weights),
+            ("output.bias", &self.output.biases),
+        ]
+        .into_iter()
+        .find(|(_, values)| !finite(values))
+        .map(|(name, _)| name)
     }
 
     /// Replace the weights with those of a weights frame and return its policy version. On any

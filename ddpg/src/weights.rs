@@ -77,6 +77,12 @@ pub enum WeightsError {
         /// Checksum of the bytes.
         computed: u64,
     },
+    /// A parameter is NaN or infinite: the weights of a diverged update, never acted on.
+    #[error("weights hold a non-finite value in {tensor} (a diverged update)")]
+    NonFinite {
+        /// The layer, e.g. `hidden_1.weight`.
+        tensor: &'static str,
+    },
     /// burn could not decode the payload.
     #[error("weights payload does not decode: {0}")]
     RecordDecode(String),

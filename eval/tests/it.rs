@@ -326,6 +326,7 @@ fn several_checkpoints_are_evaluated_as_the_mean_of_their_actors() {
         let checkpoint = run::checkpoint::LearnerCheckpoint {
             updates,
             episodes: 0,
+            train_seconds: 0.0,
             window: Vec::new(),
             agent: agent.checkpoint_bytes().unwrap(),
         };
@@ -368,7 +369,13 @@ fn several_checkpoints_are_evaluated_as_the_mean_of_their_actors() {
     let mut narrow = config.agent.clone();
     narrow.actor_hidden_sizes = [16, 16];
     let bytes = ddpg::Agent::new(&narrow, &config.noise).unwrap().checkpoint_bytes().unwrap();
-    let checkpoint = run::checkpoint::LearnerCheckpoint { updates: 9, episodes: 0, window: Vec::new(), agent: bytes };
+    let checkpoint = run::checkpoint::LearnerCheckpoint {
+        updates: 9,
+        episodes: 0,
+        train_seconds: 0.0,
+        window: Vec::new(),
+        agent: bytes,
+    };
     let bad = run::checkpoint::write_checkpoint(&dir.path().join("other"), &checkpoint, 1).unwrap();
     let refused = run(&[&paths[0], &bad]);
     assert!(!refused.status.success());

@@ -32,6 +32,45 @@ impl EpisodeLog {
         Ok(Self { path: path.to_path_buf(), writer })
     }
 
+    /// Opens the log of a resumed run for appending, keeping the header and the first `rows`
+    /// episode rows (those the resumed counters count): later rows, and a last line cut by a
+    /// crash, are dropped (rewritten atomically), so the file stays one row per counted
+    /// episode. A log with fewer rows is kept as it is (a warning).
+    pub fn open_at(path: &Path, rows: u64) -> std::io::Result<Self> {
+        let text = match std::fs::read_to_string(path) {
+            Ok(text) => text,
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => String::new(),
+            Err(e) => return Err(e),
+        };
+        let mut keep = 0usize; // bytes kept: the header and `rows` whole lines
+        let mut kept_rows = 0u64;
+        let mut lines = text.split_inclusive('\n');
+        match lines.next() {
+            Some(header) if header.ends_with('\n') => keep = header.len(),
+            _ => {}
+        }
+        if keep > 0 {
+            for line in lines {
+                if kept_rows == rows || !line.ends_with('\n') {
+                    break;
+                }
+                keep += line.len();
+                kept_rows += 1;
+            }
+        }
+        if keep < text.len() {
+            let dropped = text[keep..].lines().count();
+            let tmp = path.with_extension("csv.tmp");
+            std::fs::write(&tmp, &text.as_bytes()[..keep])?;
+            std::fs::rename(&tmp, path)?;
+            tracing::info!(path = %path.display(), rows = kept_rows, dropped, "episodes.csv cut back to the checkpoint's episodes");
+        }
+        if kept_rows < rows {
+            tracing::warn!(path = %path.display(), rows = kept_rows, counted = rows, "episodes.csv has fewer rows than the checkpoint counts");
+        }
+        Self::open(path)
+    }
+
     /// The file.
     pub fn path(&self) -> &Path {
         &self.path

@@ -9,13 +9,12 @@ use proto::v1::replay_client::ReplayClient;
 use proto::v1::{SampleBatch, SampleRequest};
 use tokio::sync::{mpsc, watch};
 use tokio::time::Instant;
-use tonic::transport::Endpoint;
 
 /// First reconnect delay after replay is unreachable or its stream breaks.
 const BACKOFF_INITIAL: Duration = Duration::from_millis(50);
 /// Largest reconnect delay (the delays double up to it; the total wait is bounded by
-/// `learner.replay_timeout_s`).
-const BACKOFF_MAX: Duration = Duration::from_secs(2);
+/// `learner.replay_timeout_s`): a restarted replay is sampled again within a second of serving.
+const BACKOFF_MAX: Duration = Duration::from_secs(1);
 /// Longest single connection attempt (also bounded by the time left before the timeout).
 const CONNECT_TIMEOUT_MAX: Duration = Duration::from_secs(5);
 
@@ -132,9 +131,7 @@ async fn open_stream(
     config: &FeedConfig,
     connect_timeout: Duration,
 ) -> Result<tonic::Streaming<SampleBatch>, String> {
-    let endpoint = Endpoint::from_shared(url.to_string())
-        .map_err(|e| format!("bad address {url}: {e}"))?
-        .connect_timeout(connect_timeout);
+    let endpoint = proto::grpc::endpoint(url, connect_timeout).map_err(|e| format!("bad address {url}: {e}"))?;
     let channel = tokio::time::timeout(connect_timeout, endpoint.connect())
         .await
         .map_err(|_| format!("connect timed out after {:.1} s", connect_timeout.as_secs_f64()))?

@@ -62,12 +62,16 @@ pub struct RunningLearner {
     progress_log: JoinHandle<()>,
 }
 
+/// Where a run starts: the agent, the episodes counted, the stop window, and for a resume the
+/// training seconds already used.
+type InitialState = (Agent, u64, StopWindow, Option<f64>);
+
 /// Loads the agent and the counters: from the newest checkpoint when resuming, fresh otherwise.
-fn initial_state(config: &RunConfig, run_dir: &Path, resume: bool) -> anyhow::Result<(Agent, u64, StopWindow)> {
+fn initial_state(config: &RunConfig, run_dir: &Path, resume: bool) -> anyhow::Result<InitialState> {
     let window_len = config.learner.stop_window_episodes as usize;
     if !resume {
         let agent = Agent::new(&config.agent, &config.noise).context("creating the agent")?;
-        return Ok((agent, 0, StopWindow::new(window_len)));
+        return Ok((agent, 0, StopWindow::new(window_len), None));
     }
     let (path, saved) = read_newest_checkpoint(&run_dir.join("checkpoints"))?;
     let agent = Agent::from_checkpoint_bytes(&config.agent, &config.noise, &saved.agent)
@@ -79,8 +83,15 @@ fn initial_state(config: &RunConfig, run_dir: &Path, resume: bool) -> anyhow::Re
         saved.updates,
         agent.update_count()
     );
-    tracing::info!(checkpoint = %path.display(), updates = saved.updates, episodes = saved.episodes, "resuming");
-    Ok((agent, saved.episodes, StopWindow::restored(window_len, &saved.window)))
+    anyhow::ensure!(agent.is_finite(), "checkpoint {}: the agent holds a non-finite value", path.display());
+    tracing::info!(
+        checkpoint = %path.display(),
+        updates = saved.updates,
+        episodes = saved.episodes,
+        train_seconds = format!("{:.1}", saved.train_seconds),
+        "resuming"
+    );
+    Ok((agent, saved.episodes, StopWindow::restored(window_len, &saved.window), Some(saved.train_seconds)))
 }
 
 /// Starts the learner: creates the run directory's files, loads the agent (from the newest
@@ -98,10 +109,16 @@ pub async fn start(
     let config_copy = run_dir.join("learner-config.toml");
     std::fs::write(&config_copy, &config.resolved_toml)
         .with_context(|| format!("writing {}", config_copy.display()))?;
-    let (agent, episodes, window) = initial_state(&config, run_dir, resume)?;
+    let (agent, episodes, window, train_seconds) = initial_state(&config, run_dir, resume)?;
     ::metrics::gauge!(crate::metrics::RESUMED).set(if resume { 1.0 } else { 0.0 });
     let log_path = run_dir.join("episodes.csv");
-    let log = EpisodeLog::open(&log_path).with_context(|| format!("opening {}", log_path.display()))?;
+    let log = if resume {
+        // Rows past the checkpoint's count are episodes the resumed counters do not have.
+        EpisodeLog::open_at(&log_path, episodes)
+    } else {
+        EpisodeLog::open(&log_path)
+    }
+    .with_context(|| format!("opening {}", log_path.display()))?;
 
     let address: SocketAddr = config.run.learner_address.parse().context("run.learner_address")?;
     let listener = tokio::net::TcpListener::bind(address)
@@ -116,11 +133,12 @@ pub async fn start(
     let service = LearnerService::new(weights_rx, shutdown_rx.clone(), progress.clone());
     let mut server_shutdown = shutdown_rx.clone();
     let server = tokio::spawn(
-        tonic::transport::Server::builder()
-            .add_service(service.into_server(message_bytes_max))
-            .serve_with_incoming_shutdown(tonic::transport::server::TcpIncoming::from(listener), async move {
+        proto::grpc::server().add_service(service.into_server(message_bytes_max)).serve_with_incoming_shutdown(
+            tonic::transport::server::TcpIncoming::from(listener),
+            async move {
                 let _ = server_shutdown.wait_for(|stop| *stop).await;
-            }),
+            },
+        ),
     );
     tracing::info!(address = %local_addr, "learner serving weights");
 
@@ -133,6 +151,9 @@ pub async fn start(
     let mut trainer = Trainer::new(config.clone(), agent, episodes, window, log, run_dir, weights_tx, progress.clone())
         .with_validator(validator)
         .with_priorities(priorities);
+    if let Some(seconds) = train_seconds {
+        trainer = trainer.resumed_after(seconds)?;
+    }
     if resume {
         // Actors get the resumed weights at once.
         trainer.publish()?;

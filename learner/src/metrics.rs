@@ -39,6 +39,11 @@ pub const REPLAY_RECONNECTS_TOTAL: &str = "explore_learner_replay_reconnects_tot
 pub const RESUMED: &str = "explore_learner_resumed";
 /// Checkpoints written.
 pub const CHECKPOINTS_TOTAL: &str = "explore_learner_checkpoints_total";
+/// Divergence-guard rollbacks: a non-finite loss or parameter put the agent back to its newest
+/// checkpoint.
+pub const ROLLBACKS_TOTAL: &str = "explore_learner_rollbacks_total";
+/// Training seconds used over the whole run, resumes included (the wall-time budget's clock).
+pub const TRAIN_SECONDS: &str = "explore_learner_train_seconds";
 /// Prioritised replay: rows whose |TD error| went to replay (`sent`), were dropped because the
 /// sender's queue was full (`dropped`), or whose call to replay failed (`failed`).
 pub const PRIORITY_ROWS_TOTAL: &str = "explore_learner_priority_rows_total";
@@ -106,6 +111,8 @@ pub struct LearnerMetrics {
     pub(crate) stop_window_mean_return: Gauge,
     pub(crate) malformed_batches: Counter,
     pub(crate) checkpoints: Counter,
+    pub(crate) rollbacks: Counter,
+    pub(crate) train_seconds: Gauge,
 }
 
 impl LearnerMetrics {
@@ -141,6 +148,11 @@ impl LearnerMetrics {
         describe_gauge!(RESUMED, "1 when this learner process resumed from a checkpoint, 0 for a fresh start.");
         describe_counter!(CHECKPOINTS_TOTAL, "Checkpoints written.");
         describe_counter!(
+            ROLLBACKS_TOTAL,
+            "Divergence-guard rollbacks: a non-finite loss or parameter put the agent back to its newest checkpoint."
+        );
+        describe_gauge!(TRAIN_SECONDS, Unit::Seconds, "Training seconds used over the whole run, resumes included.");
+        describe_counter!(
             PRIORITY_ROWS_TOTAL,
             "Prioritised replay: sampled rows whose |TD error| was sent to replay, dropped (queue full) or failed (call failed)."
         );
@@ -159,6 +171,8 @@ impl LearnerMetrics {
             stop_window_mean_return: gauge!(STOP_WINDOW_MEAN_RETURN),
             malformed_batches: counter!(MALFORMED_BATCHES_TOTAL),
             checkpoints: counter!(CHECKPOINTS_TOTAL),
+            rollbacks: counter!(ROLLBACKS_TOTAL),
+            train_seconds: gauge!(TRAIN_SECONDS),
         }
     }
 

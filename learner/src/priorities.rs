@@ -8,7 +8,6 @@ use std::time::Duration;
 use proto::v1::replay_client::ReplayClient;
 use proto::v1::PriorityUpdate;
 use tokio::sync::{mpsc, watch};
-use tonic::transport::Endpoint;
 
 /// Minibatches waiting for the sender, at most (then the update thread drops them).
 pub const QUEUE_MAX: usize = 256;
@@ -44,9 +43,8 @@ pub fn spawn(
     mut stop: watch::Receiver<bool>,
 ) -> anyhow::Result<PrioritySender> {
     let url = format!("http://{address}");
-    let endpoint = Endpoint::from_shared(url.clone())
+    let endpoint = proto::grpc::endpoint(&url, CALL_TIMEOUT)
         .map_err(|e| anyhow::anyhow!("bad run.replay_address {url}: {e}"))?
-        .connect_timeout(CALL_TIMEOUT)
         .timeout(CALL_TIMEOUT);
     let mut client = ReplayClient::new(endpoint.connect_lazy())
         .max_decoding_message_size(message_bytes_max)

@@ -10,7 +10,7 @@ use ddpg::burn::module::Module;
 use ddpg::{average_modules, Actor, Agent, Minibatch, Policy};
 use proto::sections::LearnerSection;
 use proto::v1::Weights;
-use run::checkpoint::{write_checkpoint, LearnerCheckpoint};
+use run::checkpoint::{read_newest_checkpoint, write_checkpoint, LearnerCheckpoint};
 use run::RunConfig;
 use serde::Serialize;
 use tokio::sync::{mpsc, watch};
@@ -63,6 +63,10 @@ pub struct LearnerSummary {
     pub episodes: u64,
     /// Why training stopped.
     pub stop_reason: StopReason,
+    /// Training seconds used over the whole run, resumes included.
+    pub train_seconds: f64,
+    /// Divergence-guard rollbacks of this process.
+    pub rollbacks: u64,
     /// Mean return of the stop window (`null` without episodes).
     pub mean_return_last_window: Option<f64>,
     /// The policy in `<run-dir>/average/` (`learner.final_average_rounds` > 1), `null` without.
@@ -161,7 +165,20 @@ pub struct Trainer {
     /// With a guide: the sum of the updates' guide shares and their count since the last
     /// validation round (its log line gives the mean).
     guide_share: (f64, u64),
+    /// Training seconds used before this process started (from the resumed checkpoint).
+    train_seconds_before: f64,
+    /// Resumed from a checkpoint: the actors' random warm-up is over for this run.
+    resumed: bool,
+    /// Divergence-guard rollbacks so far, and in a row (reset by a good checkpoint).
+    rollbacks: u64,
+    rollbacks_in_a_row: u32,
+    /// Fault injection (`EXPLORE_FAULT_NAN_AT_UPDATE`): poison the actor after this update.
+    fault_nan_at_update: Option<u64>,
 }
+
+/// The environment variable of the divergence guard's fault injection: after update N the
+/// online actor's parameters become NaN (tests only; unset in any real run).
+pub const FAULT_NAN_AT_UPDATE_ENV: &str = "EXPLORE_FAULT_NAN_AT_UPDATE";
 
 impl Trainer {
     /// A trainer continuing from `agent` with `episodes` counted and the stop `window`.
@@ -197,9 +214,43 @@ impl Trainer {
             round_actors: VecDeque::new(),
             guide_share: (0.0, 0),
             priorities: None,
+            train_seconds_before: 0.0,
+            resumed: false,
+            rollbacks: 0,
+            rollbacks_in_a_row: 0,
+            fault_nan_at_update: std::env::var(FAULT_NAN_AT_UPDATE_ENV).ok().and_then(|v| v.parse().ok()),
         };
         trainer.report(false);
         trainer
+    }
+
+    /// Continues a resumed run: `train_seconds` already used count toward the wall-time budget
+    /// and the learning-rate schedule.
+    /// The round actors the end-of-run average takes are read back from `<run-dir>/rounds/`
+    /// (the newest `learner.final_average_rounds` at or before the resumed update).
+    pub fn resumed_after(mut self, train_seconds: f64) -> anyhow::Result<Self> {
+        self.train_seconds_before = train_seconds;
+        self.resumed = true;
+        let keep = self.config.learner.final_average_rounds as usize;
+        let rounds_dir = self.run_dir.join("rounds");
+        if keep > 1 && self.validator.is_some() && rounds_dir.is_dir() {
+            let resumed_at = self.agent.update_count();
+            let mut rounds = run::checkpoint::list_checkpoints(&rounds_dir)?;
+            rounds.retain(|(updates, _)| *updates <= resumed_at);
+            for (updates, path) in rounds.iter().rev().take(keep).rev() {
+                let saved = run::checkpoint::read_checkpoint(path)?;
+                let agent = Agent::from_checkpoint_bytes(&self.config.agent, &self.config.noise, &saved.agent)
+                    .map_err(|error| run::checkpoint::CheckpointFileError::Agent { path: path.clone(), error })?;
+                self.round_actors.push_back((*updates, agent.actor().valid()));
+            }
+            tracing::info!(rounds = self.round_actors.len(), "validation rounds read back for the end-of-run average");
+        }
+        Ok(self)
+    }
+
+    /// Training seconds used over the run, resumes included.
+    pub fn train_seconds(&self) -> f64 {
+        self.train_seconds_before + self.started.elapsed().as_secs_f64()
     }
 
     /// Sends each update's |TD errors| to replay's priorities through `sender` (prioritised
@@ -229,7 +280,7 @@ impl Trainer {
         }
         // The policy scored: the round's own actor.
         let (policy, checkpoint) = (self.agent.policy(), self.checkpoint_state(None)?);
-        let elapsed_s = self.started.elapsed().as_secs_f64();
+        let elapsed_s = self.train_seconds();
         let validator = self.validator.as_mut().expect("checked");
         let (v, best) = validator.round(&policy, elapsed_s, || Ok(checkpoint))?;
         tracing::info!(
@@ -434,6 +485,7 @@ impl Trainer {
         Ok(LearnerCheckpoint {
             updates: self.agent.update_count(),
             episodes: self.episodes,
+            train_seconds: self.train_seconds(),
             window: self.window.entries(),
             agent,
         })
@@ -444,9 +496,11 @@ impl Trainer {
         self.agent.update_count()
     }
 
-    /// Publishes the actor's current weights, version = the update count.
+    /// Publishes the actor's current weights, version = the update count. Non-finite weights
+    /// are never published (an error; [`Trainer::on_batch`] rolls back before it gets here).
     pub fn publish(&mut self) -> anyhow::Result<()> {
         let version = self.agent.update_count();
+        anyhow::ensure!(self.agent.is_finite(), "not publishing policy version {version}: it holds a non-finite value");
         let frame = ddpg::weights::encode_actor(&self.config.agent, self.agent.actor(), version)
             .context("encoding the actor's weights")?;
         let published_unix_ns =
@@ -456,6 +510,7 @@ impl Trainer {
             network_hash: self.config.agent.network_config_hash(),
             frame: frame.into(),
             published_unix_ns,
+            warmup_done: self.warmup_done(),
         }));
         self.weight_version = version;
         self.metrics.weight_version.set(version as f64);
@@ -463,8 +518,22 @@ impl Trainer {
         Ok(())
     }
 
-    /// Writes a checkpoint of the agent and the learner's counters.
+    /// Whether the run's random warm-up is over, so that a (re)started actor acts with the
+    /// policy at once: the learner resumed, or replay has taken `actor.random_steps` per actor
+    /// slot (`run.actors_max`).
+    fn warmup_done(&self) -> bool {
+        let warmup = self.config.actor.random_steps.saturating_mul(self.config.run.actors_max as u64);
+        self.resumed || self.inserts_total >= warmup
+    }
+
+    /// Writes a checkpoint of the agent and the learner's counters; a non-finite agent is
+    /// never written (an error).
     pub fn checkpoint(&self) -> anyhow::Result<PathBuf> {
+        anyhow::ensure!(
+            self.agent.is_finite(),
+            "not writing a checkpoint at update {}: the agent holds a non-finite value",
+            self.agent.update_count()
+        );
         let checkpoint = self.checkpoint_state(None)?;
         let path = write_checkpoint(
             &self.run_dir.join("checkpoints"),
@@ -482,6 +551,8 @@ impl Trainer {
             weight_version: self.weight_version,
             episodes: self.episodes,
             stop_reason,
+            train_seconds: self.train_seconds(),
+            rollbacks: self.rollbacks,
             mean_return_last_window: self.window.mean_return(),
             average: None,
             final_policy: None,
@@ -489,6 +560,7 @@ impl Trainer {
     }
 
     fn report(&self, finished: bool) {
+        self.metrics.train_seconds.set(self.train_seconds());
         let mut progress = self.progress.lock().unwrap_or_else(|poisoned| poisoned.into_inner());
         *progress = Progress {
             updates: self.agent.update_count(),
@@ -544,7 +616,7 @@ impl Trainer {
         self.metrics.observe_policy_lag(self.updates(), &batch.policy_version);
         let learner = &self.config.learner;
         if learner.learning_rate_final_scale < 1.0 {
-            let progress = (self.started.elapsed().as_secs_f64() / learner.wall_time_max_s).min(1.0);
+            let progress = (self.train_seconds() / learner.wall_time_max_s).min(1.0);
             let scale = 1.0 - (1.0 - learner.learning_rate_final_scale) * progress;
             self.agent.set_learning_rate_scale(scale);
         }
@@ -566,25 +638,85 @@ impl Trainer {
             self.guide_share = (self.guide_share.0 + report.guide_share as f64, self.guide_share.1 + 1);
         }
         self.metrics.mean_q.set(report.mean_q as f64);
-        if !(report.critic_loss.is_finite() && report.actor_loss.is_finite()) {
-            tracing::warn!(critic_loss = report.critic_loss, actor_loss = report.actor_loss, "non-finite loss");
-        }
         let updates = report.update_count;
-        if updates % self.config.learner.broadcast_every_updates == 0 {
+        if self.fault_nan_at_update == Some(updates) {
+            self.fault_nan_at_update = None;
+            tracing::warn!(updates, "fault injection ({FAULT_NAN_AT_UPDATE_ENV}): the actor's parameters are now NaN");
+            self.agent.poison_actor();
+        }
+        // The divergence guard: a non-finite loss now, or a non-finite parameter before the
+        // weights leave the process.
+        if !(report.critic_loss.is_finite() && report.actor_loss.is_finite()) {
+            let why = format!("non-finite loss (critic {}, actor {})", report.critic_loss, report.actor_loss);
+            return self.roll_back(&why);
+        }
+        let publish = updates % self.config.learner.broadcast_every_updates == 0;
+        let checkpoint = updates % self.config.learner.checkpoint_every_updates == 0;
+        if (publish || checkpoint) && !self.agent.is_finite() {
+            return self.roll_back("a non-finite parameter");
+        }
+        if publish {
             self.publish()?;
         }
-        if updates % self.config.learner.checkpoint_every_updates == 0 {
+        if checkpoint {
             self.checkpoint()?;
+            self.rollbacks_in_a_row = 0;
         }
         self.validate_if_due()?;
         Ok(())
     }
 
-    /// [`stop_rule`], then the wall-time limit.
+    /// The divergence guard's rollback: the agent goes back to the newest checkpoint (the
+    /// initial weights when there is none yet), counted, logged, and published at once so that
+    /// the actors act with good weights. More than `learner.rollbacks_max` in a row is an error.
+    fn roll_back(&mut self, why: &str) -> anyhow::Result<()> {
+        let from = self.agent.update_count();
+        self.rollbacks += 1;
+        self.rollbacks_in_a_row += 1;
+        self.metrics.rollbacks.increment(1);
+        let max = self.config.learner.rollbacks_max;
+        anyhow::ensure!(
+            self.rollbacks_in_a_row <= max,
+            "training diverged {} times in a row (learner.rollbacks_max = {max}); the last: {why} at update {from}",
+            self.rollbacks_in_a_row
+        );
+        let dir = self.run_dir.join("checkpoints");
+        let (agent, source) = match read_newest_checkpoint(&dir) {
+            Ok((path, saved)) => {
+                let agent = Agent::from_checkpoint_bytes(&self.config.agent, &self.config.noise, &saved.agent)
+                    .map_err(|error| run::checkpoint::CheckpointFileError::Agent { path: path.clone(), error })?;
+                (agent, path.display().to_string())
+            }
+            Err(run::checkpoint::CheckpointFileError::NoneFound { .. }) => (
+                Agent::new(&self.config.agent, &self.config.noise).context("creating the agent")?,
+                "the initial weights".into(),
+            ),
+            Err(error) => return Err(error.into()),
+        };
+        anyhow::ensure!(agent.is_finite(), "rolling back: {source} holds a non-finite value too");
+        self.agent = agent;
+        tracing::warn!(
+            why,
+            from_update = from,
+            to_update = self.agent.update_count(),
+            checkpoint = %source,
+            rollback = self.rollbacks,
+            in_a_row = self.rollbacks_in_a_row,
+            "divergence guard: rolled back to the newest checkpoint"
+        );
+        self.publish()
+    }
+
+    /// Rollbacks so far.
+    pub fn rollbacks(&self) -> u64 {
+        self.rollbacks
+    }
+
+    /// [`stop_rule`], then the wall-time limit (training seconds over the whole run).
     fn stop_reason(&self) -> Option<StopReason> {
         let limit = self.config.learner.wall_time_max_s;
         stop_rule(&self.config.learner, self.episodes, &self.window, self.updates())
-            .or_else(|| (limit > 0.0 && self.started.elapsed().as_secs_f64() >= limit).then_some(StopReason::WallTime))
+            .or_else(|| (limit > 0.0 && self.train_seconds() >= limit).then_some(StopReason::WallTime))
     }
 
     /// The loop: runs until a stop rule, a stop request, or a feed failure. On a stop it writes

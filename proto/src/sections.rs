@@ -315,6 +315,9 @@ pub struct LearnerSection {
     pub checkpoint_every_updates: u64,
     /// Checkpoints kept in the run directory, count.
     pub checkpoints_kept: u32,
+    /// Divergence guard: rollbacks to the newest checkpoint in a row (no good checkpoint
+    /// written between them) before the learner gives up with an error, count.
+    pub rollbacks_max: u32,
     /// Stop after this many episodes from all actors together (paper: 500), episodes.
     pub episode_budget: u64,
     /// Stop when the mean return of the last `stop_window_episodes` reaches this (paper: 100).
@@ -376,6 +379,7 @@ impl Default for LearnerSection {
             broadcast_every_updates: 50,
             checkpoint_every_updates: 5_000,
             checkpoints_kept: 3,
+            rollbacks_max: 5,
             episode_budget: 500,
             stop_mean_return: 100.0,
             stop_window_episodes: 50,
@@ -403,6 +407,7 @@ impl LearnerSection {
         range_u64("learner.broadcast_every_updates", self.broadcast_every_updates, 1, 1_000_000)?;
         range_u64("learner.checkpoint_every_updates", self.checkpoint_every_updates, 1, 100_000_000)?;
         range_u64("learner.checkpoints_kept", self.checkpoints_kept as u64, 1, 1000)?;
+        range_u64("learner.rollbacks_max", self.rollbacks_max as u64, 1, 1000)?;
         range_u64("learner.episode_budget", self.episode_budget, 1, 100_000_000)?;
         range_f64("learner.stop_mean_return", self.stop_mean_return, -1e12, 1e12)?;
         range_u64("learner.stop_window_episodes", self.stop_window_episodes as u64, 1, 100_000)?;

@@ -7,9 +7,10 @@
 //! | size | field |
 //! | --- | --- |
 //! | 8 | magic `LEARNCK\0` |
-//! | 4 | format version (1) |
+//! | 4 | format version (2; version 1, without the training seconds, is still read) |
 //! | 8 | updates (equals the agent's update count) |
 //! | 8 | episodes counted |
+//! | 8 | training seconds used so far (f64; version 2 only): a resume's budget and learning-rate schedule go on from it |
 //! | 4 | n: episodes in the stop window |
 //! | 16 n | the stop window, oldest first: (return f64, coverage f64) |
 //! | 8 | m: agent checkpoint length in bytes |
@@ -28,9 +29,11 @@ use ddpg::hash::fnv1a_64;
 /// First 8 bytes of a learner checkpoint file.
 pub const MAGIC: [u8; 8] = *b"LEARNCK\0";
 /// The layout this build writes and reads.
-pub const FORMAT_VERSION: u32 = 1;
-/// Bytes before the stop window.
-const FIXED_HEADER_LEN: usize = 8 + 4 + 8 + 8 + 4;
+pub const FORMAT_VERSION: u32 = 2;
+/// The older layout still read: no training seconds (they read as 0).
+pub const FORMAT_VERSION_1: u32 = 1;
+/// Bytes before the stop window (version 2).
+const FIXED_HEADER_LEN: usize = 8 + 4 + 8 + 8 + 8 + 4;
 
 /// The learner's state in one checkpoint.
 #[derive(Debug, Clone, PartialEq)]
@@ -39,6 +42,8 @@ pub struct LearnerCheckpoint {
     pub updates: u64,
     /// Episodes counted toward the episode budget.
     pub episodes: u64,
+    /// Training seconds used so far (the wall-time budget's clock), over every resume.
+    pub train_seconds: f64,
     /// The stop rule's window, oldest first: (return, coverage) per episode.
     pub window: Vec<(f64, f64)>,
     /// [`ddpg::Agent::checkpoint_bytes`].
@@ -69,10 +74,16 @@ pub enum CheckpointFormatError {
         found: [u8; 8],
     },
     /// A layout this build does not read.
-    #[error("format version {found} is not supported (this build reads {FORMAT_VERSION})")]
+    #[error("format version {found} is not supported (this build reads {FORMAT_VERSION_1} and {FORMAT_VERSION})")]
     UnsupportedFormatVersion {
         /// Version in the file.
         found: u32,
+    },
+    /// The training seconds are negative or not finite.
+    #[error("training seconds {found} are not a finite number >= 0")]
+    BadTrainSeconds {
+        /// The value found.
+        found: f64,
     },
     /// The bytes were corrupted.
     #[error("checksum mismatch: file says {stored:#018x}, bytes give {computed:#018x}")]
@@ -127,6 +138,7 @@ impl LearnerCheckpoint {
         bytes.extend_from_slice(&FORMAT_VERSION.to_le_bytes());
         bytes.extend_from_slice(&self.updates.to_le_bytes());
         bytes.extend_from_slice(&self.episodes.to_le_bytes());
+        bytes.extend_from_slice(&self.train_seconds.to_le_bytes());
         bytes.extend_from_slice(&(self.window.len() as u32).to_le_bytes());
         for (episode_return, coverage) in &self.window {
             bytes.extend_from_slice(&episode_return.to_le_bytes());
@@ -142,7 +154,8 @@ impl LearnerCheckpoint {
     /// Parses and checks the file's bytes (lengths, magic, version, checksum).
     pub fn from_bytes(bytes: &[u8]) -> Result<Self, CheckpointFormatError> {
         let truncated = |needed: usize| CheckpointFormatError::Truncated { len: bytes.len(), needed };
-        if bytes.len() < FIXED_HEADER_LEN {
+        // Version 1 has no training seconds: its header is 8 bytes shorter.
+        if bytes.len() < FIXED_HEADER_LEN - 8 {
             return Err(truncated(FIXED_HEADER_LEN + 16));
         }
         let u32_at = |at: usize| u32::from_le_bytes(bytes[at..at + 4].try_into().expect("4 bytes"));
@@ -152,13 +165,19 @@ impl LearnerCheckpoint {
             return Err(CheckpointFormatError::BadMagic { found });
         }
         let version = u32_at(8);
-        if version != FORMAT_VERSION {
-            return Err(CheckpointFormatError::UnsupportedFormatVersion { found: version });
+        let header_len = match version {
+            FORMAT_VERSION => FIXED_HEADER_LEN,
+            FORMAT_VERSION_1 => FIXED_HEADER_LEN - 8,
+            found => return Err(CheckpointFormatError::UnsupportedFormatVersion { found }),
+        };
+        if bytes.len() < header_len {
+            return Err(truncated(header_len + 16));
         }
         let updates = u64_at(12);
         let episodes = u64_at(20);
-        let window_len = u32_at(28) as usize;
-        let agent_len_at = FIXED_HEADER_LEN + 16 * window_len;
+        let train_seconds = if version == FORMAT_VERSION { f64::from_bits(u64_at(28)) } else { 0.0 };
+        let window_len = u32_at(header_len - 4) as usize;
+        let agent_len_at = header_len + 16 * window_len;
         if bytes.len() < agent_len_at + 8 + 8 {
             return Err(truncated(agent_len_at + 16));
         }
@@ -177,11 +196,12 @@ impl LearnerCheckpoint {
         if stored != computed {
             return Err(CheckpointFormatError::ChecksumMismatch { stored, computed });
         }
+        if !(train_seconds.is_finite() && train_seconds >= 0.0) {
+            return Err(CheckpointFormatError::BadTrainSeconds { found: train_seconds });
+        }
         let f64_at = |at: usize| f64::from_bits(u64_at(at));
-        let window = (0..window_len)
-            .map(|i| (f64_at(FIXED_HEADER_LEN + 16 * i), f64_at(FIXED_HEADER_LEN + 16 * i + 8)))
-            .collect();
-        Ok(Self { updates, episodes, window, agent: bytes[agent_at..checksum_at].to_vec() })
+        let window = (0..window_len).map(|i| (f64_at(header_len + 16 * i), f64_at(header_len + 16 * i + 8))).collect();
+        Ok(Self { updates, episodes, train_seconds, window, agent: bytes[agent_at..checksum_at].to_vec() })
     }
 }
 

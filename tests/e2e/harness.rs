@@ -180,6 +180,19 @@ impl Process {
     /// Starts `bin` with the default config, the run's service prefix, `sets` and `args`;
     /// output goes to `<run_dir>/logs/<name>.log`.
     pub fn start(name: &str, bin: &str, run_dir: &Path, prefix: &str, sets: &[String], args: &[&str]) -> Self {
+        Self::start_with_env(name, bin, run_dir, prefix, sets, args, &[])
+    }
+
+    /// [`Process::start`] with environment variables set for the child.
+    pub fn start_with_env(
+        name: &str,
+        bin: &str,
+        run_dir: &Path,
+        prefix: &str,
+        sets: &[String],
+        args: &[&str],
+        env: &[(&str, &str)],
+    ) -> Self {
         std::fs::create_dir_all(run_dir.join("logs")).unwrap();
         let log = std::fs::OpenOptions::new()
             .create(true)
@@ -193,7 +206,8 @@ impl Process {
             .args(["--set", &format!("run.service_prefix=\"{prefix}\""), "--set", "run.actors_max=8"])
             .args(args)
             .stdout(log.try_clone().unwrap())
-            .stderr(log);
+            .stderr(log)
+            .envs(env.iter().copied());
         for s in sets {
             command.args(["--set", s]);
         }

@@ -5,6 +5,8 @@
 //! iceoryx2 state (shared memory left, dead-node cleanup), which run alone (`harness::exclusive`);
 //! every process is stopped, also when a check fails (the `Run` guard kills what is left).
 
+mod chaos;
+mod divergence;
 mod faults;
 mod harness;
 mod metrics;

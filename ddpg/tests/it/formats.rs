@@ -38,6 +38,22 @@ fn weights_round_trip_to_another_policy() {
     }
 }
 
+#[test]
+fn weights_of_a_diverged_actor_are_refused_and_the_policy_kept() {
+    let config = small_config(4);
+    let mut agent = trained_agent(&config);
+    assert!(agent.is_finite());
+    let mut policy = agent.policy();
+    let before = policy.clone();
+    agent.poison_actor();
+    assert!(!agent.is_finite(), "a poisoned actor is not finite");
+    // The frame itself is well formed (its checksum covers NaN bytes too): only the values are bad.
+    let bytes = encode_actor(&config, agent.actor(), 99).unwrap();
+    assert_eq!(policy.load_weights(&bytes), Err(WeightsError::NonFinite { tensor: "hidden_1.weight" }));
+    assert_eq!(policy, before, "the old weights and version stay");
+    assert!(Policy::from_weights(&config, &bytes).unwrap_err().to_string().contains("non-finite"));
+}
+
 /// Apply `corrupt` to a valid weights frame; the load must fail with `expected` (compared by
 /// variant) and leave the policy as it was.
 fn check_weights_rejected(name: &str, corrupt: impl FnOnce(&mut Vec<u8>), expected: fn(&WeightsError) -> bool) {

@@ -18,6 +18,7 @@ fn checkpoint(updates: u64, agent: &Agent) -> LearnerCheckpoint {
     LearnerCheckpoint {
         updates,
         episodes: 7 + updates,
+        train_seconds: 12.5 + updates as f64,
         window: vec![(1.5, 0.25), (-2.0, 0.5), (f64::MIN_POSITIVE, 1.0)],
         agent: agent.checkpoint_bytes().unwrap(),
     }
@@ -32,6 +33,20 @@ fn a_checkpoint_round_trips_and_its_agent_loads() {
     let restored = Agent::from_checkpoint_bytes(&config.agent, &config.noise, &decoded.agent).unwrap();
     assert_eq!(restored.update_count(), 0);
     assert_eq!(restored.checkpoint_bytes().unwrap(), saved.agent);
+}
+
+#[test]
+fn a_version_1_checkpoint_reads_with_no_training_seconds() {
+    let (_, agent) = tiny_agent();
+    let saved = checkpoint(5, &agent);
+    let v2 = saved.to_bytes();
+    // Version 1: the same layout without the 8 bytes of training seconds at offset 28.
+    let mut v1 = [&v2[..28], &v2[36..v2.len() - 8]].concat();
+    v1[8..12].copy_from_slice(&1u32.to_le_bytes());
+    let checksum = ddpg::hash::fnv1a_64(&v1);
+    v1.extend_from_slice(&checksum.to_le_bytes());
+    let read = LearnerCheckpoint::from_bytes(&v1).unwrap();
+    assert_eq!(read, LearnerCheckpoint { train_seconds: 0.0, ..saved });
 }
 
 #[test]

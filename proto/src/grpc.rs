@@ -1,0 +1,33 @@
+//! The gRPC transport settings every process shares: HTTP/2 keepalive pings on every client
+//! channel and server, so that a half-open peer (killed without a FIN, a cut link) is noticed
+//! within [`DEAD_PEER_WITHIN`] and the stream reconnects, instead of waiting on silence.
+
+use std::time::Duration;
+use tonic::transport::{Endpoint, Server};
+
+/// Period of the HTTP/2 PING frames, also while no stream is open.
+pub const KEEPALIVE_INTERVAL: Duration = Duration::from_secs(1);
+/// How long a PING may go unanswered before the connection is closed.
+pub const KEEPALIVE_TIMEOUT: Duration = Duration::from_secs(3);
+/// TCP keepalive of the sockets (the kernel's probes, below HTTP/2).
+pub const TCP_KEEPALIVE: Duration = Duration::from_secs(5);
+/// A silent peer is noticed within this: one interval plus the timeout.
+pub const DEAD_PEER_WITHIN: Duration = Duration::from_secs(4);
+
+/// A client endpoint for `url` with the keepalives and a bounded connect time.
+pub fn endpoint(url: &str, connect_timeout: Duration) -> Result<Endpoint, tonic::transport::Error> {
+    Ok(Endpoint::from_shared(url.to_string())?
+        .connect_timeout(connect_timeout)
+        .http2_keep_alive_interval(KEEPALIVE_INTERVAL)
+        .keep_alive_timeout(KEEPALIVE_TIMEOUT)
+        .keep_alive_while_idle(true)
+        .tcp_keepalive(Some(TCP_KEEPALIVE)))
+}
+
+/// A server builder with the keepalives.
+pub fn server() -> Server {
+    Server::builder()
+        .http2_keepalive_interval(Some(KEEPALIVE_INTERVAL))
+        .http2_keepalive_timeout(Some(KEEPALIVE_TIMEOUT))
+        .tcp_keepalive(Some(TCP_KEEPALIVE))
+}
