@@ -2,15 +2,30 @@
 # deploy/local.sh: train on one host. Starts the replay server, the learner and N actors
 # (N = actors_per_core x cores, or --actors; actors_per_core from --actors-per-core, else a
 # --set actor.actors_per_core=X, else the config file), prints where logs and checkpoints go,
-# and waits.
-# The learner's finish or Ctrl-C stops everything in order (actors, learner, replay), leaving no
-# process and no iceoryx2 shared memory behind. A failed start stops the rest and exits non-zero
-# with that process's error.
+# and supervises them.
+# The learner's finish (exit 0) or Ctrl-C stops everything in order (actors, learner, replay,
+# prometheus), leaving no process and no iceoryx2 shared memory behind. A failed first start
+# stops the rest and exits non-zero with that process's error.
 #
 #   deploy/local.sh [--config FILE] [--actors-per-core X | --actors N] [--run-dir DIR] [--resume]
 #                   [--set section.field=value]... [--no-build] [--debug]
 #                   [--metrics-port P | --no-metrics] [--prometheus [--prometheus-port P]]
 #                   [--scrape-interval DURATION]
+#                   [--max-restarts N] [--restart-window S] [--no-restart]
+#
+# Supervision: a process that exits without being asked to (replay, learner with a non-zero exit,
+# actor-i, prometheus) is restarted with the same arguments after a backoff of 1 s, doubling up to
+# 30 s, back to 1 s once it had stayed up 60 s; the learner with --resume when
+# <run-dir>/checkpoints holds a ckpt-*.bin, else fresh. At most --max-restarts (default 5) per
+# process in --restart-window seconds (default 600); past that the run is stopped in order and
+# local.sh exits 1. Each restart is one "local.sh: restart: ..." line on stderr and one line in
+# <run-dir>/restarts.log; a restarted process's log is appended to after a "==== local.sh:
+# restart K of NAME at DATE ====" line (a --resume run appends from its first start). Each process
+# gets EXPLORE_RESTARTS=<its restarts so far>, exported as the gauge explore_process_restarts.
+# <run-dir>/pids holds "NAME PID" per running process. --no-restart: no restarts; a dead replay
+# or actor is only reported and the learner's exit, whatever its code, ends the run with it.
+# Children run under `setpriv --pdeathsig TERM`: if local.sh dies, even by SIGKILL, they get
+# SIGTERM and shut down in order (without setpriv they start without it, with a warning).
 #
 # Metrics: every process serves Prometheus text on 127.0.0.1: replay on P (default 9400), the
 # learner on P+1, actor i on P+2+i (the ports are checked free first and printed). The run dir
@@ -38,6 +53,13 @@ metrics_port=9400
 prometheus=0
 prometheus_port=9095
 scrape_interval=5s
+restart=1
+max_restarts=5
+restart_window_s=600
+# Backoff before a restart: first, cap, and the uptime after which it starts over from the first.
+backoff_first_s=1
+backoff_max_s=30
+stable_after_s=60
 
 die() { echo "local.sh: $*" >&2; exit 2; }
 while [ $# -gt 0 ]; do
@@ -55,11 +77,17 @@ while [ $# -gt 0 ]; do
     --prometheus) prometheus=1; shift ;;
     --prometheus-port) prometheus_port=${2:?--prometheus-port needs a port}; shift 2 ;;
     --scrape-interval) scrape_interval=${2:?--scrape-interval needs a duration such as 1s}; shift 2 ;;
-    -h|--help) sed -n '2,24p' "$0"; exit 0 ;;
+    --max-restarts) max_restarts=${2:?--max-restarts needs a count}; shift 2 ;;
+    --restart-window) restart_window_s=${2:?--restart-window needs seconds}; shift 2 ;;
+    --no-restart) restart=0; shift ;;
+    -h|--help) sed -n '2,42p' "$0"; exit 0 ;;
     *) die "unknown argument: $1 (see --help)" ;;
   esac
 done
 [ -f "$config" ] || die "config file not found: $config"
+case "$max_restarts" in ''|*[!0-9]*) die "--max-restarts must be a non-negative integer, got '$max_restarts'" ;; esac
+case "$restart_window_s" in ''|*[!0-9]*) die "--restart-window must be a positive number of seconds, got '$restart_window_s'" ;; esac
+[ "$restart_window_s" -ge 1 ] || die "--restart-window must be at least 1 s, got $restart_window_s"
 config=$(cd "$(dirname "$config")" && pwd)/$(basename "$config")
 
 # Binaries.
@@ -68,9 +96,10 @@ if [ -n "${LOCAL_SH_BIN_DIR:-}" ]; then
 else
   bin="$root/target/$profile"
   if [ "$build" = 1 ]; then
-    flag=$([ "$profile" = release ] && echo --release || true)
+    flag=()
+    [ "$profile" != release ] || flag=(--release)
     echo "local.sh: building ($profile) ..."
-    (cd "$root" && cargo build $flag -p replay -p learner -p actor)
+    (cd "$root" && cargo build ${flag[@]+"${flag[@]}"} -p replay -p learner -p actor)
   fi
 fi
 for b in replay learner actor; do
@@ -154,35 +183,43 @@ if [ "$metrics" = 1 ]; then
 fi
 common+=("${metrics_sets[@]+"${metrics_sets[@]}"}")
 
-pids=()
-names=()
+# Children die with local.sh: setpriv sets their parent-death signal, then execs the binary (the
+# pid stays the one local.sh forked).
+pdeath=()
+if setpriv --pdeathsig TERM true 2>/dev/null; then
+  pdeath=(setpriv --pdeathsig TERM)
+else
+  echo "local.sh: warning: setpriv --pdeathsig not available (util-linux); children would outlive a killed local.sh" >&2
+fi
+# A sleep without a child process (read on a pipe nobody writes times out), so that no stray
+# sleep outlives a killed local.sh and signal traps run at once.
+exec {nap_fd}<> <(:)
+nap() { read -r -t "$1" -u "$nap_fd" _ || true; }
+now_s() { now=${EPOCHREALTIME%[.,]*}; }
+
+declare -A pid=() restarts=() started_at=() exits=() due=() delay=() reported=()
+names=()       # in start order
 stopping=0
 
 alive() { kill -0 "$1" 2>/dev/null; }
 stop_one() { # pid name timeout_s
-  local pid=$1 name=$2 t=$3 waited=0
-  alive "$pid" || { wait "$pid" 2>/dev/null || true; return; }
-  kill -TERM "$pid" 2>/dev/null || true
-  while alive "$pid" && [ "$waited" -lt $((t * 10)) ]; do sleep 0.1; waited=$((waited + 1)); done
-  if alive "$pid"; then echo "local.sh: $name did not stop in ${t}s; killing it" >&2; kill -KILL "$pid" 2>/dev/null || true; fi
-  wait "$pid" 2>/dev/null || true
+  local p=$1 name=$2 t=$3 waited=0
+  [ -n "$p" ] || return 0
+  alive "$p" || { wait "$p" 2>/dev/null || true; return 0; }
+  kill -TERM "$p" 2>/dev/null || true
+  while alive "$p" && [ "$waited" -lt $((t * 10)) ]; do nap 0.1; waited=$((waited + 1)); done
+  if alive "$p"; then echo "local.sh: $name did not stop in ${t}s; killing it" >&2; kill -KILL "$p" 2>/dev/null || true; fi
+  wait "$p" 2>/dev/null || true
 }
 stop_all() {
   [ "$stopping" = 1 ] && return
   stopping=1
-  local i
-  for i in "${!names[@]}"; do
-    case "${names[$i]}" in actor-*) stop_one "${pids[$i]}" "${names[$i]}" 10 ;; esac
-  done
-  for i in "${!names[@]}"; do
-    if [ "${names[$i]}" = learner ]; then stop_one "${pids[$i]}" learner 30; fi
-  done
-  for i in "${!names[@]}"; do
-    if [ "${names[$i]}" = replay ]; then stop_one "${pids[$i]}" replay 10; fi
-  done
-  for i in "${!names[@]}"; do
-    if [ "${names[$i]}" = prometheus ]; then stop_one "${pids[$i]}" prometheus 10; fi
-  done
+  local n
+  for n in "${names[@]+"${names[@]}"}"; do case "$n" in actor-*) stop_one "${pid[$n]:-}" "$n" 10 ;; esac; done
+  for n in "${names[@]+"${names[@]}"}"; do [ "$n" != learner ] || stop_one "${pid[$n]:-}" learner 30; done
+  for n in "${names[@]+"${names[@]}"}"; do [ "$n" != replay ] || stop_one "${pid[$n]:-}" replay 10; done
+  for n in "${names[@]+"${names[@]}"}"; do [ "$n" != prometheus ] || stop_one "${pid[$n]:-}" prometheus 10; done
+  rm -f "$run_dir/pids"
   return 0
   # Shared memory: every process removes its own on a clean exit (SIGTERM). What a killed
   # process leaves is removed by the next iceoryx2 node that starts (dead-node cleanup), which
@@ -192,11 +229,44 @@ on_signal() { echo "local.sh: stopping (signal)"; stop_all; exit 130; }
 trap on_signal INT TERM
 trap 'stop_all' EXIT
 
-start() { # name args...
-  local name=$1; shift
-  "$@" > "$run_dir/logs/$name.log" 2>&1 &
-  pids+=($!)
-  names+=("$name")
+replay_address=""
+command_of() { # name: sets cmd to the process's command line
+  case "$1" in
+    prometheus) cmd=("$prometheus_bin" --config.file="$run_dir/prometheus.yml"
+      --storage.tsdb.path="$run_dir/prometheus" --web.listen-address="127.0.0.1:$prometheus_port") ;;
+    replay) cmd=("$bin/replay" "${common[@]}" --run-dir "$run_dir") ;;
+    learner)
+      cmd=("$bin/learner" "${common[@]}" --run-dir "$run_dir")
+      if [ "${restarts[learner]:-0}" -gt 0 ]; then
+        # A restart resumes from the newest checkpoint when there is one.
+        ! compgen -G "$run_dir/checkpoints/ckpt-*.bin" > /dev/null || cmd+=(--resume)
+      elif [ "$resume" = 1 ]; then
+        cmd+=(--resume)
+      fi ;;
+    actor-*) cmd=("$bin/actor" "${common[@]}" --run-dir "$run_dir" --actor-id "${1#actor-}") ;;
+  esac
+}
+write_pids() {
+  local n
+  for n in "${names[@]}"; do printf '%s %s\n' "$n" "${pid[$n]:-}"; done > "$run_dir/pids.tmp"
+  mv "$run_dir/pids.tmp" "$run_dir/pids"
+}
+start() { # name: (re)starts it; output to logs/<name>.log (appended on a restart or --resume)
+  local name=$1 log="$run_dir/logs/$1.log" n=${restarts[$1]:-0}
+  local cmd=()
+  command_of "$name"
+  if [ "$n" -gt 0 ]; then
+    echo "==== local.sh: restart $n of $name at $(date '+%F %T %z') ====" >> "$log"
+  elif [ "$resume" = 1 ]; then
+    echo "==== local.sh: start of $name (--resume) at $(date '+%F %T %z') ====" >> "$log"
+  else
+    : > "$log"
+  fi
+  EXPLORE_RESTARTS=$n ${pdeath[@]+"${pdeath[@]}"} "${cmd[@]}" >> "$log" 2>&1 {nap_fd}>&- &
+  [ -n "${pid[$name]+x}" ] || names+=("$name")
+  pid[$name]=$!
+  now_s; started_at[$name]=$now
+  write_pids
 }
 failed_start() { # name
   echo "local.sh: $1 failed to start:" >&2
@@ -204,13 +274,13 @@ failed_start() { # name
   stop_all
   exit 1
 }
-wait_port() { # name pid address
-  local name=$1 pid=$2 address=$3 i
+wait_port() { # name address
+  local name=$1 address=$2 i
   local host=${address%:*} port=${address##*:}
-  for i in $(seq 1 300); do
-    alive "$pid" || failed_start "$name"
+  for ((i = 0; i < 300; i++)); do
+    alive "${pid[$name]}" || failed_start "$name"
     (exec 3<>"/dev/tcp/$host/$port") 2>/dev/null && return 0
-    sleep 0.1
+    nap 0.1
   done
   echo "local.sh: $name did not open $address in 30 s" >&2
   failed_start "$name"
@@ -229,22 +299,16 @@ learner_address=$(setting run learner_address 127.0.0.1:50062)
 
 if [ "$prometheus" = 1 ]; then
   mkdir -p "$run_dir/prometheus"
-  start prometheus "$prometheus_bin" --config.file="$run_dir/prometheus.yml" \
-    --storage.tsdb.path="$run_dir/prometheus" --web.listen-address="127.0.0.1:$prometheus_port"
-  wait_port prometheus "${pids[0]}" "127.0.0.1:$prometheus_port"
+  start prometheus
+  wait_port prometheus "127.0.0.1:$prometheus_port"
 fi
-start replay "$bin/replay" "${common[@]}" --run-dir "$run_dir"
-wait_port replay "${pids[-1]}" "$replay_address"
-learner_args=("${common[@]}" --run-dir "$run_dir")
-[ "$resume" = 1 ] && learner_args+=(--resume)
-start learner "$bin/learner" "${learner_args[@]}"
-wait_port learner "${pids[-1]}" "$learner_address"
-learner_pid=${pids[-1]}
-for ((a = 0; a < actors; a++)); do
-  start "actor-$a" "$bin/actor" "${common[@]}" --run-dir "$run_dir" --actor-id "$a"
-done
-sleep 0.5
-for i in "${!names[@]}"; do alive "${pids[$i]}" || failed_start "${names[$i]}"; done
+start replay
+wait_port replay "$replay_address"
+start learner
+wait_port learner "$learner_address"
+for ((a = 0; a < actors; a++)); do start "actor-$a"; done
+nap 0.5
+for n in "${names[@]}"; do alive "${pid[$n]}" || failed_start "$n"; done
 
 metrics_lines() {
   if [ "$metrics" = 0 ]; then echo "  metrics      off (--no-metrics)"; return; fi
@@ -255,6 +319,10 @@ metrics_lines() {
     echo "  prometheus   http://127.0.0.1:$prometheus_port  (data $run_dir/prometheus, log $run_dir/logs/prometheus.log)"
   fi
 }
+supervision_line() {
+  if [ "$restart" = 0 ]; then echo "  restarts     off (--no-restart)"; return; fi
+  echo "  restarts     at most $max_restarts per process in ${restart_window_s} s; backoff ${backoff_first_s} s doubling to ${backoff_max_s} s (log $run_dir/restarts.log)"
+}
 cat <<TXT
 local.sh: running $actors actor(s) on $cores core(s); shared-memory prefix $prefix
   run dir      $run_dir
@@ -263,24 +331,72 @@ local.sh: running $actors actor(s) on $cores core(s); shared-memory prefix $pref
   episodes     $run_dir/episodes.csv
   replay gRPC  $replay_address    learner gRPC $learner_address
 $(metrics_lines)
-  pids         $(for i in "${!names[@]}"; do printf '%s=%s ' "${names[$i]}" "${pids[$i]}"; done)
+$(supervision_line)
+  pids         $(for n in "${names[@]}"; do printf '%s=%s ' "$n" "${pid[$n]}"; done)
 TXT
 
-# Wait for the learner to finish; report actors that die on the way.
-declare -A reported=()
-while alive "$learner_pid"; do
-  for i in "${!names[@]}"; do
-    if [ -z "${reported[$i]:-}" ] && ! alive "${pids[$i]}" && [ "${names[$i]}" != learner ]; then
-      echo "local.sh: ${names[$i]} exited (see its log)" >&2
-      reported[$i]=1
+finish() { # status: stop the rest in order and exit
+  stop_all
+  trap - EXIT
+  echo "local.sh: done; run dir $run_dir"
+  exit "$1"
+}
+describe_exit() { # status: "code C" or "code C, signal NAME"
+  local s=$1 signame
+  if [ "$s" -gt 128 ] && signame=$(kill -l $((s - 128)) 2>/dev/null); then
+    echo "code $s, signal $signame"
+  else
+    echo "code $s"
+  fi
+}
+# A process exited on its own: schedule its restart, or stop the run when its bound is used up.
+on_exit() { # name status
+  local name=$1 status=$2 up recent=() t what
+  now_s
+  up=$((now - ${started_at[$name]}))
+  what="$name exited ($(describe_exit "$status")) after $up s"
+  for t in ${exits[$name]:-}; do [ $((now - t)) -ge "$restart_window_s" ] || recent+=("$t"); done
+  if [ "${#recent[@]}" -ge "$max_restarts" ]; then
+    echo "local.sh: $what; restart bound reached ($max_restarts in $restart_window_s s, --max-restarts/--restart-window): stopping the run" >&2
+    printf '%s %s exit=%s uptime_s=%s bound_reached max=%s window_s=%s\n' "$(date '+%F %T %z')" "$name" "$status" "$up" \
+      "$max_restarts" "$restart_window_s" >> "$run_dir/restarts.log"
+    finish 1
+  fi
+  recent+=("$now")
+  exits[$name]="${recent[*]}"
+  local d=${delay[$name]:-$backoff_first_s}
+  [ "$up" -lt "$stable_after_s" ] || d=$backoff_first_s
+  due[$name]=$((now + d))
+  delay[$name]=$((d * 2 > backoff_max_s ? backoff_max_s : d * 2))
+  restarts[$name]=$((${restarts[$name]:-0} + 1))
+  echo "local.sh: restart: $what; restart ${#recent[@]}/$max_restarts in $restart_window_s s window, in $d s" >&2
+  printf '%s %s exit=%s uptime_s=%s restart=%s in_window=%s/%s window_s=%s delay_s=%s\n' "$(date '+%F %T %z')" "$name" "$status" \
+    "$up" "${restarts[$name]}" "${#recent[@]}" "$max_restarts" "$restart_window_s" "$d" >> "$run_dir/restarts.log"
+}
+
+# Supervise until the learner finishes (exit 0), a restart bound is reached, or a signal.
+while :; do
+  for n in "${names[@]}"; do
+    if [ -n "${due[$n]:-}" ]; then
+      now_s
+      if [ "$now" -ge "${due[$n]}" ]; then unset "due[$n]"; start "$n"; fi
+      continue
     fi
+    p=${pid[$n]}
+    alive "$p" && continue
+    [ -z "${reported[$n]:-}" ] || continue
+    status=0
+    wait "$p" 2>/dev/null || status=$?
+    if [ "$n" = learner ] && { [ "$status" = 0 ] || [ "$restart" = 0 ]; }; then
+      echo "local.sh: learner finished (exit $status); stopping the rest"
+      finish "$status"
+    fi
+    if [ "$restart" = 0 ]; then
+      echo "local.sh: $n exited ($(describe_exit "$status"); see its log)" >&2
+      reported[$n]=1
+      continue
+    fi
+    on_exit "$n" "$status"
   done
-  sleep 0.5
+  nap 0.5
 done
-status=0
-wait "$learner_pid" || status=$?
-echo "local.sh: learner finished (exit $status); stopping the rest"
-stop_all
-trap - EXIT
-echo "local.sh: done; run dir $run_dir"
-exit "$status"

@@ -1,7 +1,8 @@
 //! The Prometheus contract every process shares: the exporter install (an HTTP listener serving
 //! the text format on any path, `/metrics` included), the global `role` label (`actor`, `replay`,
 //! `learner`) and, on actors, the `actor` label (the actor id), explicit histogram buckets, and
-//! `process_start_time_seconds`.
+//! `process_start_time_seconds` and `explore_process_restarts` (how often a supervisor restarted
+//! this process: `EXPLORE_RESTARTS`, set by `deploy/local.sh`).
 //!
 //! Each process crate names and describes its own metrics (`actor::metrics`, `replay::metrics`,
 //! `learner::metrics`); the names follow Prometheus practice: an `explore_<role>_` prefix, base
@@ -18,6 +19,13 @@ use metrics_exporter_prometheus::{Matcher, PrometheusBuilder};
 /// Wall-clock time the process started (when the exporter was installed), Unix seconds. A
 /// process restart shows as a change: `changes(process_start_time_seconds[1h])`.
 pub const PROCESS_START_TIME_SECONDS: &str = "process_start_time_seconds";
+
+/// How many times a supervisor (`deploy/local.sh`) has restarted this process, from
+/// [`RESTARTS_ENV`] at install time (0 when unset). One series per process, with its usual labels.
+pub const PROCESS_RESTARTS: &str = "explore_process_restarts";
+
+/// The environment variable a supervisor sets to the restart count of the process it starts.
+pub const RESTARTS_ENV: &str = "EXPLORE_RESTARTS";
 
 /// Buckets of latency-like durations, seconds (100 us to 10 s).
 pub const DURATION_BUCKETS_S: &[f64] =
@@ -80,9 +88,22 @@ pub struct ExporterSpec {
     pub buckets: Vec<(&'static str, &'static [f64])>,
 }
 
+/// The restart count in [`RESTARTS_ENV`]'s value: 0 when unset, else a non-negative integer.
+pub fn restarts_from(value: Option<&str>) -> Result<u64, String> {
+    match value {
+        None => Ok(0),
+        Some(text) => text
+            .trim()
+            .parse::<u64>()
+            .map_err(|_| format!("{RESTARTS_ENV} must be a non-negative integer, got '{text}'")),
+    }
+}
+
 /// Installs the process-wide recorder and its HTTP listener (on its own thread when no tokio
-/// runtime is current, as in the actor), and sets `process_start_time_seconds`. Fails if the
-/// address cannot be bound or a recorder is already installed.
+/// runtime is current, as in the actor), and sets `process_start_time_seconds` and
+/// `explore_process_restarts` (from [`RESTARTS_ENV`]; a value that is not a count is reported on
+/// stderr and read as 0, so a bad variable never stops a process). Fails if the address cannot
+/// be bound or a recorder is already installed.
 pub fn install(spec: &ExporterSpec) -> Result<(), MetricsError> {
     let error = |message: String| MetricsError::Install { field: spec.field.clone(), address: spec.address, message };
     let mut builder =
@@ -103,6 +124,17 @@ pub fn install(spec: &ExporterSpec) -> Result<(), MetricsError> {
     );
     let now_s = SystemTime::now().duration_since(UNIX_EPOCH).map_or(0.0, |d| d.as_secs_f64());
     metrics::gauge!(PROCESS_START_TIME_SECONDS).set(now_s);
+    metrics::describe_gauge!(
+        PROCESS_RESTARTS,
+        metrics::Unit::Count,
+        "Times the supervisor (deploy/local.sh) restarted this process; from EXPLORE_RESTARTS at start."
+    );
+    let value = std::env::var(RESTARTS_ENV).ok();
+    let restarts = restarts_from(value.as_deref()).unwrap_or_else(|message| {
+        eprintln!("warning: {message}; explore_process_restarts reads 0");
+        0
+    });
+    metrics::gauge!(PROCESS_RESTARTS).set(restarts as f64);
     Ok(())
 }
 
@@ -137,6 +169,18 @@ mod tests {
         assert!(top.metrics_address_for(1).is_ok());
         let error = top.metrics_address_for(2).unwrap_err();
         assert!(error.message.contains("passes 65535"), "{error}");
+    }
+
+    #[test]
+    fn the_restart_count_comes_from_the_variable_and_a_bad_one_is_named() {
+        assert_eq!(restarts_from(None), Ok(0));
+        assert_eq!(restarts_from(Some("0")), Ok(0));
+        assert_eq!(restarts_from(Some("3")), Ok(3));
+        assert_eq!(restarts_from(Some(" 7\n")), Ok(7));
+        for bad in ["", "x", "-1", "1.5"] {
+            let message = restarts_from(Some(bad)).unwrap_err();
+            assert!(message.contains(RESTARTS_ENV) && message.contains(&format!("'{bad}'")), "{message}");
+        }
     }
 
     #[test]

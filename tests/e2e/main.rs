@@ -7,5 +7,6 @@
 
 mod faults;
 mod harness;
+mod local_sh;
 mod metrics;
 mod system;
