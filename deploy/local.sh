@@ -201,7 +201,13 @@ declare -A pid=() restarts=() started_at=() exits=() due=() delay=() reported=()
 names=()       # in start order
 stopping=0
 
-alive() { kill -0 "$1" 2>/dev/null; }
+# Alive and not a zombie: inside a trap handler bash reaps no child until the handler ends.
+alive() {
+  local stat
+  kill -0 "$1" 2>/dev/null && read -r stat 2>/dev/null < "/proc/$1/stat" || return 1
+  stat=${stat##*) }
+  [ "${stat%% *}" != Z ]
+}
 stop_one() { # pid name timeout_s
   local p=$1 name=$2 t=$3 waited=0
   [ -n "$p" ] || return 0

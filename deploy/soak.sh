@@ -67,7 +67,13 @@ fi
 if setpriv --pdeathsig TERM true 2>/dev/null; then launch+=(setpriv --pdeathsig TERM); fi
 exec {nap_fd}<> <(:)
 nap() { read -r -t "$1" -u "$nap_fd" _ || true; }
-alive() { kill -0 "$1" 2>/dev/null; }
+# Alive and not a zombie: inside a trap handler bash reaps no child until the handler ends.
+alive() {
+  local stat
+  kill -0 "$1" 2>/dev/null && read -r stat 2>/dev/null < "/proc/$1/stat" || return 1
+  stat=${stat##*) }
+  [ "${stat%% *}" != Z ]
+}
 
 ${launch[@]+"${launch[@]}"} bash "$root/deploy/local.sh" ${pass[@]+"${pass[@]}"} --run-dir "$run_dir" \
   --set "learner.wall_time_max_s=$((duration_s + 300))" > "$out" 2>&1 {nap_fd}>&- &
