@@ -80,7 +80,7 @@ while [ $# -gt 0 ]; do
     --max-restarts) max_restarts=${2:?--max-restarts needs a count}; shift 2 ;;
     --restart-window) restart_window_s=${2:?--restart-window needs seconds}; shift 2 ;;
     --no-restart) restart=0; shift ;;
-    -h|--help) sed -n '2,42p' "$0"; exit 0 ;;
+    -h|--help) sed -n '2,39p' "$0"; exit 0 ;;
     *) die "unknown argument: $1 (see --help)" ;;
   esac
 done

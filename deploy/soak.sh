@@ -35,7 +35,7 @@ while [ $# -gt 0 ]; do
     --duration) duration_s=${2:?--duration needs seconds}; shift 2 ;;
     --every) every_s=${2:?--every needs seconds}; shift 2 ;;
     --run-dir) run_dir=${2:?--run-dir needs a folder}; shift 2 ;;
-    -h|--help) sed -n '2,19p' "$0"; exit 0 ;;
+    -h|--help) sed -n '2,18p' "$0"; exit 0 ;;
     *) pass+=("$1"); shift ;;
   esac
 done

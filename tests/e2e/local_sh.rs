@@ -1,7 +1,8 @@
 //! local.sh as a supervisor: a SIGKILLed local.sh leaves no process and no shared memory (its
 //! children run with a parent-death signal), and a killed actor, replay or learner is restarted
 //! (a new pid, one restart line on stderr and in restarts.log, the `explore_process_restarts`
-//! gauge, the learner with `--resume`), then SIGINT stops everything.
+//! gauge, the learner with `--resume`), then SIGINT stops everything; past its restart bound
+//! local.sh stops the run and exits 1.
 
 use super::harness::*;
 use std::io::{Read, Write};
@@ -269,5 +270,55 @@ fn local_sh_restarts_a_killed_process() {
     assert!(pids.alive().is_empty(), "left running: {:?}", pids.alive());
     assert!(!dir.join("pids").exists(), "the pids file goes with the run");
     assert_no_shm_left(&shm_before);
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+#[test]
+fn local_sh_stops_the_run_when_a_restart_bound_is_reached() {
+    let _machine = exclusive(); // kills a process whose node the others clean
+    let dir = run_dir("local-sh-bound");
+    let (replay_port, learner_port) = (free_port(), free_port());
+    let mut pids = Pids::default(); // dropped last: kills what local.sh's guard did not stop
+    let extra = ["--no-metrics", "--max-restarts", "1", "--restart-window", "600"];
+    let mut run = local_sh(&dir, 1, &endless_sets(replay_port, learner_port), &extra);
+    let out = Output::of(&mut run);
+    wait_running(&dir, &out, replay_port, &["replay", "learner", "actor-0"], &mut pids);
+    let first = pid_of(&dir, "actor-0").unwrap();
+    kill_9(first);
+    let second =
+        wait_for(30, "actor-0 to be restarted", || pid_of(&dir, "actor-0").filter(|&p| p != first && alive(p)));
+    pids.add(second);
+    kill_9(second);
+    let status = wait_for(90, "local.sh to stop the run", || run.child.try_wait().ok().flatten());
+    assert_eq!(status.code(), Some(1), "{}\n{}", out.stdout(), out.stderr());
+    assert!(
+        out.stderr().contains("local.sh: actor-0 exited (code 137, signal KILL) after ")
+            && out.stderr().contains("restart bound reached (1 in 600 s"),
+        "{}",
+        out.stderr()
+    );
+    assert_eq!(out.stderr().matches("local.sh: restart: ").count(), 1, "{}", out.stderr());
+    assert!(pids.alive().is_empty(), "left running: {:?}", pids.alive());
+    let log = std::fs::read_to_string(dir.join("restarts.log")).unwrap();
+    assert!(log.lines().last().unwrap().contains(" actor-0 exit=137 ") && log.contains("bound_reached"), "{log}");
+
+    // A bad bound is refused by name before anything starts.
+    for (flag, value, message) in [
+        ("--max-restarts", "many", "--max-restarts must be a non-negative integer, got 'many'"),
+        ("--restart-window", "0", "--restart-window must be at least 1 s, got 0"),
+    ] {
+        let bad = run_dir("local-sh-bad-bound");
+        let output = std::process::Command::new("bash")
+            .arg(root().join("deploy/local.sh"))
+            .env("LOCAL_SH_BIN_DIR", binaries())
+            .args(["--run-dir", bad.to_str().unwrap(), "--no-metrics", flag, value])
+            .output()
+            .unwrap();
+        let stderr = String::from_utf8_lossy(&output.stderr);
+        assert_eq!(output.status.code(), Some(2), "{stderr}");
+        assert!(stderr.contains(message), "{stderr}");
+        assert!(!bad.join("logs").exists(), "nothing started");
+        std::fs::remove_dir_all(&bad).ok();
+    }
     std::fs::remove_dir_all(&dir).ok();
 }
