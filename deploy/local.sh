@@ -235,7 +235,6 @@ on_signal() { echo "local.sh: stopping (signal)"; stop_all; exit 130; }
 trap on_signal INT TERM
 trap 'stop_all' EXIT
 
-replay_address=""
 command_of() { # name: sets cmd to the process's command line
   case "$1" in
     prometheus) cmd=("$prometheus_bin" --config.file="$run_dir/prometheus.yml"
