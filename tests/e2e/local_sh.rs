@@ -45,6 +45,15 @@ impl Output {
     }
 }
 
+impl Drop for Output {
+    /// A failed check shows what local.sh said (the test's output is printed on failure).
+    fn drop(&mut self) {
+        if std::thread::panicking() {
+            eprintln!("local.sh stdout:\n{}\nlocal.sh stderr:\n{}", self.stdout(), self.stderr());
+        }
+    }
+}
+
 /// Kills (TERM, then KILL) every pid it was given that is still alive when dropped: what a
 /// failed check would otherwise leave running.
 #[derive(Default)]
