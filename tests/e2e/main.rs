@@ -9,5 +9,6 @@ mod chaos;
 mod divergence;
 mod faults;
 mod harness;
+mod local_sh;
 mod metrics;
 mod system;
