@@ -257,6 +257,11 @@ pub struct ReplaySection {
     pub importance_exponent: f64,
     /// Added to |td error| so that no transition's probability is 0, in [1e-9, 1000].
     pub priority_epsilon: f64,
+    /// Seconds between snapshots of the store to `<run-dir>/replay/` (one more is written at
+    /// shutdown), in [0, 86400]; 0 = no snapshots written (an existing one is still restored).
+    pub snapshot_every_s: u64,
+    /// Snapshot files kept in `<run-dir>/replay/`, the newest first, count in [1, 100].
+    pub snapshots_kept: u32,
 }
 
 impl Default for ReplaySection {
@@ -276,6 +281,8 @@ impl Default for ReplaySection {
             priority_exponent: 0.0,
             importance_exponent: 0.4,
             priority_epsilon: 1e-3,
+            snapshot_every_s: 60,
+            snapshots_kept: 2,
         }
     }
 }
@@ -296,6 +303,8 @@ impl ReplaySection {
         range_f64("replay.priority_exponent", self.priority_exponent, 0.0, 1.0)?;
         range_f64("replay.importance_exponent", self.importance_exponent, 0.0, 1.0)?;
         range_f64("replay.priority_epsilon", self.priority_epsilon, 1e-9, 1000.0)?;
+        range_u64("replay.snapshot_every_s", self.snapshot_every_s, 0, 86_400)?;
+        range_u64("replay.snapshots_kept", self.snapshots_kept as u64, 1, 100)?;
         metrics_address("replay.metrics_address", &self.metrics_address).map(|_| ())
     }
 

@@ -101,8 +101,13 @@ async fn grpc_benches(records: &[Transition]) -> (f64, f64) {
     let prefix = format!("replay-bench-{}-grpc", std::process::id());
     let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
     let address = listener.local_addr().unwrap();
-    let config =
-        replay::ReplayConfig { run: run_section(&prefix, &address.to_string()), replay: section(), run_dir: None };
+    let config = replay::ReplayConfig {
+        run: run_section(&prefix, &address.to_string()),
+        replay: section(),
+        run_dir: None,
+        obs_dim: OBS_DIM as u32,
+        fresh: false,
+    };
     let (stop, stopped) = tokio::sync::oneshot::channel::<()>();
     let server = tokio::spawn(replay::serve(config, listener, async move {
         let _ = stopped.await;
@@ -146,7 +151,7 @@ fn iceoryx2_insert(records: &[Transition]) -> f64 {
     let prefix = format!("replay-bench-{}-iox", std::process::id());
     let replay = section();
     let run = run_section(&prefix, "127.0.0.1:1");
-    let store = Arc::new(ReplayStore::new(&replay, 1, 16));
+    let store = Arc::new(ReplayStore::new(&replay, OBS_DIM as u32, 1, 16));
     let receiver = replay::spawn_receiver(store.clone(), &run, &replay).unwrap();
     let node = NodeBuilder::new().signal_handling_mode(SignalHandlingMode::Disabled).create::<ipc::Service>().unwrap();
     let limits = Limits { actors_max: run.actors_max as usize, subscriber_buffer: replay.subscriber_buffer as usize };
@@ -187,7 +192,7 @@ fn iceoryx2_insert(records: &[Transition]) -> f64 {
 
 /// The store alone: validate + copy slices of 64 under the lock, no transport.
 fn store_insert(records: &[Transition]) -> f64 {
-    let store = ReplayStore::new(&section(), 1, 16);
+    let store = ReplayStore::new(&section(), OBS_DIM as u32, 1, 16);
     let mut rates = Vec::new();
     for _ in 0..REPEATS {
         let start = Instant::now();
@@ -208,7 +213,8 @@ fn store_uniform_vs_prioritized(records: &[Transition]) -> Vec<[f64; 4]> {
     for _ in 0..REPEATS {
         let mut row = [0.0; 4];
         for (i, alpha) in [0.0, 0.6].into_iter().enumerate() {
-            let store = ReplayStore::new(&ReplaySection { priority_exponent: alpha, ..section() }, 1, 16);
+            let store =
+                ReplayStore::new(&ReplaySection { priority_exponent: alpha, ..section() }, OBS_DIM as u32, 1, 16);
             let start = Instant::now();
             for slice in records.chunks(SLICE) {
                 store.insert(slice);
@@ -265,7 +271,7 @@ fn iceoryx2_processes(processes: u32, per_process: u64) -> (f64, f64) {
     let prefix = format!("replay-bench-{}-proc{processes}", std::process::id());
     let replay = section();
     let run = run_section(&prefix, "127.0.0.1:1");
-    let store = Arc::new(ReplayStore::new(&replay, 1, 16));
+    let store = Arc::new(ReplayStore::new(&replay, OBS_DIM as u32, 1, 16));
     let receiver = replay::spawn_receiver(store.clone(), &run, &replay).unwrap();
     std::thread::sleep(Duration::from_millis(100));
     let exe = std::env::current_exe().unwrap();

@@ -18,4 +18,7 @@ pub enum ReplayError {
     /// Files or threads.
     #[error("io: {0}")]
     Io(String),
+    /// A snapshot that cannot be restored (the message names the file and the fault).
+    #[error("{0}")]
+    Snapshot(String),
 }

@@ -10,6 +10,9 @@
 //! - [`service`]: the tonic service.
 //! - [`summary`]: [`ReplaySummary`](summary::ReplaySummary), the counters of
 //!   `replay-summary.json`, the logs and the metrics.
+//! - [`snapshot`]: periodic, atomic, checksummed snapshots of the store in `<run-dir>/replay/`
+//!   (`replay.snapshot_every_s`, `replay.snapshots_kept`), restored at start before anything is
+//!   received (`--fresh` sets them aside and starts empty).
 //! - [`metrics`]: the Prometheus metrics (copied from the store's counters).
 //! - `error`: [`ReplayError`].
 //! - [`serve`] / [`run`]: wires them together until the shutdown future completes.
@@ -21,6 +24,7 @@ pub mod priority;
 mod receive;
 pub use receive::spawn as spawn_receiver;
 pub mod service;
+pub mod snapshot;
 pub mod store;
 pub mod summary;
 
@@ -48,24 +52,50 @@ pub struct ReplayConfig {
     pub run: RunSection,
     /// `[replay]`.
     pub replay: ReplaySection,
-    /// Where `replay-summary.json` goes (None: not written).
+    /// Where `replay-summary.json` and the snapshots (`replay/`) go (None: neither written nor
+    /// restored).
     pub run_dir: Option<PathBuf>,
+    /// The run's observation size (`[laser]` + `[observation]`): every stored record has it.
+    pub obs_dim: u32,
+    /// Start empty: move existing snapshots aside instead of restoring the newest (`--fresh`).
+    pub fresh: bool,
 }
 
 impl ReplayConfig {
-    /// Reads and validates `[run]` and `[replay]` from a run file.
+    /// Reads and validates `[run]` and `[replay]` from a run file, and the observation size
+    /// from its simulator sections (`fresh` is false).
     pub fn from_run_file(file: &RunFile, run_dir: Option<PathBuf>) -> Result<Self, RunFileError> {
         let run: RunSection = file.section("run")?;
         run.validate().map_err(|e| file.invalid(e))?;
         let replay: ReplaySection = file.section("replay")?;
         replay.validate().map_err(|e| file.invalid(e))?;
-        Ok(Self { run, replay, run_dir })
+        let obs_dim = observation_dim(file)?;
+        Ok(Self { run, replay, run_dir, obs_dim, fresh: false })
     }
 
     /// Loads `path` with `--set` overrides.
     pub fn load(path: &Path, overrides: &[String], run_dir: Option<PathBuf>) -> Result<Self, RunFileError> {
         Self::from_run_file(&RunFile::load(path, overrides)?, run_dir)
     }
+}
+
+/// The observation size of the run file's simulator sections (as `run::config::load_sim` reads
+/// them), checked to fit a record.
+pub fn observation_dim(file: &RunFile) -> Result<u32, RunFileError> {
+    let sim = sim::config::SimConfig::from_toml_str(&file.to_toml(), &file.file, proto::sections::ALL_SECTIONS)
+        .map_err(|e| RunFileError { file: e.file, field: e.field, message: e.message })?;
+    let dim = sim.observation_dim();
+    if dim == 0 || dim > proto::records::OBS_CAPACITY {
+        return Err(RunFileError {
+            file: file.file.clone(),
+            field: "laser.beams".into(),
+            message: format!(
+                "the observation size {dim} (beams + observation features) must be in 1..={}",
+                proto::records::OBS_CAPACITY
+            ),
+        });
+    }
+    Ok(dim as u32)
 }
 
 /// Runs the replay server on `config.run.replay_address` until `shutdown` completes.
@@ -90,11 +120,27 @@ pub async fn serve(
     listener: tokio::net::TcpListener,
     shutdown: impl Future<Output = ()> + Send,
 ) -> Result<ReplaySummary, ReplayError> {
-    let ReplayConfig { run, replay, run_dir } = config;
+    let ReplayConfig { run, replay, run_dir, obs_dim, fresh } = config;
     let local = listener.local_addr().map_err(|e| ReplayError::Grpc(e.to_string()))?;
     // Per-actor table bound: four ids per actor slot (restarted actors take new ids).
-    let store = Arc::new(ReplayStore::new(&replay, run.seed, run.actors_max as usize * 4));
+    let store = Arc::new(ReplayStore::new(&replay, obs_dim, run.seed, run.actors_max as usize * 4));
+    let snapshot_dir = run_dir.as_ref().map(|dir| dir.join(snapshot::DIR));
+    if let Some(dir) = snapshot_dir.clone() {
+        let restore_store = store.clone();
+        tokio::task::spawn_blocking(move || restore(&restore_store, &dir, fresh))
+            .await
+            .map_err(|e| ReplayError::Io(format!("snapshot restore task: {e}")))??;
+    }
     let receiver = receive::spawn(store.clone(), &run, &replay)?;
+    let snapshot_every = Duration::from_secs(replay.snapshot_every_s);
+    let kept = replay.snapshots_kept as usize;
+    let snapshots = match snapshot_dir.clone() {
+        Some(dir) if replay.snapshot_every_s > 0 => Some(
+            snapshot::spawn(store.clone(), dir, snapshot_every, kept)
+                .map_err(|e| ReplayError::Io(format!("start the snapshot thread: {e}")))?,
+        ),
+        _ => None,
+    };
     tracing::info!(
         address = %local,
         transitions = %proto::services::transitions_name(&run.service_prefix),
@@ -173,6 +219,20 @@ pub async fn serve(
     if !matches!(joined, Ok(Ok(()))) {
         tracing::error!("receive thread panicked");
     }
+    if let Some(thread) = snapshots {
+        let joined = tokio::task::spawn_blocking(move || thread.join()).await;
+        if !matches!(joined, Ok(Ok(()))) {
+            tracing::error!("snapshot thread panicked");
+        }
+    }
+    if let (Some(dir), true) = (snapshot_dir, replay.snapshot_every_s > 0) {
+        // The final snapshot: nothing is inserted any more, so SIGTERM loses nothing.
+        let final_store = store.clone();
+        let wrote = tokio::task::spawn_blocking(move || snapshot::write_logged(&final_store, &dir, kept, &|| false));
+        if wrote.await.is_err() {
+            tracing::error!("final snapshot task panicked");
+        }
+    }
     let summary = store.summary();
     log_summary(&summary, "replay final stats");
     if let Some(dir) = run_dir {
@@ -183,6 +243,41 @@ pub async fn serve(
         Ok(Err(e)) => Err(ReplayError::Grpc(e.to_string())),
         Err(e) => Err(ReplayError::Grpc(format!("server task: {e}"))),
     }
+}
+
+/// `--fresh` sets the snapshots in `dir` aside; otherwise the newest is restored. Logs what
+/// happened; a snapshot that cannot be restored is an error naming it.
+fn restore(store: &ReplayStore, dir: &Path, fresh: bool) -> Result<(), ReplayError> {
+    let hint = |e: snapshot::SnapshotError| {
+        ReplayError::Snapshot(format!(
+            "{e}. Replay does not start over it: to start with an empty replay instead, run replay with --fresh \
+             (moves the snapshots in {} aside)",
+            dir.display()
+        ))
+    };
+    if fresh {
+        match snapshot::set_aside(dir).map_err(hint)? {
+            Some((aside, n)) => tracing::warn!(
+                moved = n,
+                to = %aside.display(),
+                "--fresh: replay starts empty; the snapshots were moved aside (delete the folder when not needed)"
+            ),
+            None => tracing::info!(dir = %dir.display(), "--fresh: no snapshot to set aside; replay starts empty"),
+        }
+        return Ok(());
+    }
+    match snapshot::restore_newest(store, dir).map_err(hint)? {
+        Some(r) => tracing::info!(
+            path = %r.path.display(),
+            rows = r.rows,
+            snapshot_rows = r.snapshot_rows,
+            inserts_total = r.inserts_total,
+            seconds = format!("{:.3}", r.seconds),
+            "replay restored from snapshot"
+        ),
+        None => tracing::info!(dir = %dir.display(), "no replay snapshot: replay starts empty"),
+    }
+    Ok(())
 }
 
 fn log_summary(s: &ReplaySummary, message: &str) {

@@ -21,6 +21,10 @@ struct Cli {
     /// Override a field: section.field=value (repeatable).
     #[arg(long = "set", value_name = "SECTION.FIELD=VALUE")]
     sets: Vec<String>,
+    /// Start with an empty replay: move the snapshots in <run-dir>/replay/ aside (into a
+    /// fresh-<unix ms>/ folder there) instead of restoring the newest.
+    #[arg(long)]
+    fresh: bool,
 }
 
 /// Installs the SIGTERM and SIGINT handlers now; the future completes on the first signal.
@@ -40,7 +44,8 @@ fn main_result() -> anyhow::Result<()> {
     let cli = Cli::parse();
     proto::init_logging();
     // The config error already names the file and the field: no extra context.
-    let config = replay::ReplayConfig::load(&cli.config, &cli.sets, Some(cli.run_dir))?;
+    let mut config = replay::ReplayConfig::load(&cli.config, &cli.sets, Some(cli.run_dir))?;
+    config.fresh = cli.fresh;
     // Metrics first (their own thread): the store's handles bind to the installed exporter.
     if let Some(address) =
         config.replay.metrics_socket().map_err(|e| anyhow::anyhow!("{}: {e}", cli.config.display()))?

@@ -40,6 +40,14 @@ pub const EPISODES_DROPPED_TOTAL: &str = "explore_replay_episodes_dropped_total"
 pub const PRIORITY_UPDATES_TOTAL: &str = "explore_replay_priority_updates_total";
 /// Actor ids seen.
 pub const ACTORS: &str = "explore_replay_actors";
+/// Snapshots of the store written to `<run-dir>/replay/`.
+pub const SNAPSHOTS_TOTAL: &str = "explore_replay_snapshots_total";
+/// Snapshot writes that failed (retried at the next interval).
+pub const SNAPSHOT_FAILURES_TOTAL: &str = "explore_replay_snapshot_failures_total";
+/// Time the last snapshot took to write, seconds.
+pub const LAST_SNAPSHOT_SECONDS: &str = "explore_replay_last_snapshot_seconds";
+/// Size of the last snapshot file, bytes.
+pub const LAST_SNAPSHOT_BYTES: &str = "explore_replay_last_snapshot_bytes";
 /// Time one sampling attempt waited for the rate limiter, seconds, histogram.
 pub const RATE_LIMIT_WAIT_SECONDS: &str = "explore_replay_rate_limit_wait_seconds";
 
@@ -76,6 +84,10 @@ pub struct ReplayMetrics {
     episodes_dropped: Counter,
     priority_applied: Counter,
     priority_stale: Counter,
+    snapshots: Counter,
+    snapshot_failures: Counter,
+    last_snapshot_seconds: Gauge,
+    last_snapshot_bytes: Gauge,
 }
 
 impl ReplayMetrics {
@@ -100,6 +112,13 @@ impl ReplayMetrics {
             PRIORITY_UPDATES_TOTAL,
             "Prioritised replay: TD errors received from the learner, applied or stale (transition overwritten)."
         );
+        describe_counter!(SNAPSHOTS_TOTAL, "Snapshots of the replay store written to <run-dir>/replay/.");
+        describe_counter!(
+            SNAPSHOT_FAILURES_TOTAL,
+            "Replay snapshot writes that failed (retried at the next interval)."
+        );
+        describe_gauge!(LAST_SNAPSHOT_SECONDS, Unit::Seconds, "Time the last replay snapshot took to write, seconds.");
+        describe_gauge!(LAST_SNAPSHOT_BYTES, Unit::Bytes, "Size of the last replay snapshot file, bytes.");
         describe_histogram!(
             RATE_LIMIT_WAIT_SECONDS,
             Unit::Seconds,
@@ -121,6 +140,10 @@ impl ReplayMetrics {
             episodes_dropped: counter!(EPISODES_DROPPED_TOTAL),
             priority_applied: counter!(PRIORITY_UPDATES_TOTAL, "outcome" => "applied"),
             priority_stale: counter!(PRIORITY_UPDATES_TOTAL, "outcome" => "stale"),
+            snapshots: counter!(SNAPSHOTS_TOTAL),
+            snapshot_failures: counter!(SNAPSHOT_FAILURES_TOTAL),
+            last_snapshot_seconds: gauge!(LAST_SNAPSHOT_SECONDS),
+            last_snapshot_bytes: gauge!(LAST_SNAPSHOT_BYTES),
         }
     }
 
@@ -141,5 +164,9 @@ impl ReplayMetrics {
         self.episodes_dropped.absolute(s.episodes_dropped_total);
         self.priority_applied.absolute(s.priority_updates_total);
         self.priority_stale.absolute(s.priority_updates_stale_total);
+        self.snapshots.absolute(s.snapshots_total);
+        self.snapshot_failures.absolute(s.snapshot_failures_total);
+        self.last_snapshot_seconds.set(s.last_snapshot_s);
+        self.last_snapshot_bytes.set(s.last_snapshot_bytes as f64);
     }
 }

@@ -54,6 +54,18 @@ impl SumTree {
         }
     }
 
+    /// Sets leaves `0..values.len()` (at most [`len`](Self::len); each finite and >= 0) and every
+    /// sum above them, in O(n): the rest of the leaves are 0.
+    pub fn fill(&mut self, values: &[f64]) {
+        assert!(values.len() <= self.leaves, "{} values for {} leaves", values.len(), self.leaves);
+        assert!(values.iter().all(|v| v.is_finite() && *v >= 0.0), "priorities must be finite and >= 0");
+        self.nodes.iter_mut().for_each(|n| *n = 0.0);
+        self.nodes[self.width..self.width + values.len()].copy_from_slice(values);
+        for node in (1..self.width).rev() {
+            self.nodes[node] = self.nodes[2 * node] + self.nodes[2 * node + 1];
+        }
+    }
+
     /// The leaf whose prefix-sum interval holds `mass` (clamped into `[0, total)`): leaf `i` is
     /// found for `mass` in `[sum of leaves < i, sum of leaves <= i)`. Zero leaves are never found
     /// while the total is positive.
@@ -167,6 +179,19 @@ mod tests {
         }
         let sum: f64 = (0..1000).map(|i| tree.get(i)).sum();
         assert!((tree.total() - sum).abs() < 1e-9 * sum, "{} vs {sum}", tree.total());
+    }
+
+    #[test]
+    fn fill_equals_setting_every_leaf() {
+        let values: Vec<f64> = (0..37).map(|i| (i as f64 * 0.7).sin().abs()).collect();
+        let mut set = SumTree::new(50);
+        for (i, &v) in values.iter().enumerate() {
+            set.set(i, v);
+        }
+        let mut filled = SumTree::new(50);
+        filled.set(45, 9.0);
+        filled.fill(&values);
+        assert_eq!(filled.nodes, set.nodes);
     }
 
     #[test]

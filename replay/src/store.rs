@@ -79,6 +79,30 @@ impl<T: Copy> Ring<T> {
         &self.items[index]
     }
 
+    /// Where the next item goes once the ring is full (the storage slot of the oldest item).
+    pub fn next(&self) -> usize {
+        self.next
+    }
+
+    /// Storage slots `start..end` (within `len`), in slot order.
+    pub fn slots(&self, start: usize, end: usize) -> &[T] {
+        &self.items[start..end]
+    }
+
+    /// A ring of `capacity` from its storage slots (at most `capacity`) and the slot the next
+    /// item goes to once full: `next` must be `items.len() % capacity` while not full, and below
+    /// `capacity` when full. `None` when the parts do not make a ring.
+    pub fn from_parts(mut items: Vec<T>, capacity: usize, next: usize) -> Option<Self> {
+        let consistent = capacity > 0
+            && items.len() <= capacity
+            && if items.len() < capacity { next == items.len() % capacity } else { next < capacity };
+        if !consistent {
+            return None;
+        }
+        items.reserve_exact(capacity - items.len());
+        Some(Self { items, capacity, next })
+    }
+
     /// Items from the oldest to the newest.
     pub fn iter_oldest_first(&self) -> impl Iterator<Item = &T> {
         let split = if self.items.len() < self.capacity { 0 } else { self.next };
@@ -149,6 +173,47 @@ pub struct InsertCount {
     pub rejected_other: u64,
 }
 
+/// What a snapshot records of the store when its copy starts.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct SnapshotStart {
+    /// Ring slots held (`len`): the copy covers slots `0..len`.
+    pub len: usize,
+    /// Ring capacity.
+    pub capacity: usize,
+    /// The store's observation size.
+    pub obs_dim: u32,
+    /// Whether the store keeps priorities (one sum-tree leaf per slot).
+    pub prioritized: bool,
+}
+
+/// The counters a snapshot records, read together under one lock.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct SnapshotCounters {
+    /// Ring slot the next insert goes to once full.
+    pub next: u64,
+    /// Records accepted so far.
+    pub inserts_total: u64,
+    /// Rows drawn so far (the rate limiter's count).
+    pub samples_total: u64,
+    /// Batches drawn so far.
+    pub batches_total: u64,
+    /// Episode summaries accepted so far.
+    pub episodes_total: u64,
+    /// Prioritised replay's largest leaf so far (1.0 when uniform).
+    pub max_leaf: f64,
+}
+
+/// A store's contents read back from a snapshot, for [`ReplayStore::install`].
+#[derive(Debug)]
+pub struct RestoredState {
+    /// The rows, each in the slot of its insert key (`key % capacity`).
+    pub ring: Ring<Transition>,
+    /// One leaf per held slot, when the snapshot kept priorities.
+    pub leaves: Option<Vec<f64>>,
+    /// The counters (`next` is the ring's own).
+    pub counters: SnapshotCounters,
+}
+
 /// Prioritised replay's state: one leaf per ring slot.
 struct Priorities {
     tree: SumTree,
@@ -172,9 +237,9 @@ struct State {
     rejected_non_finite_total: u64,
     rejected_obs_dim_total: u64,
     rate_limit_wait_s_total: f64,
-    /// Every stored record has this obs_dim (fixed by the first accepted record), so every batch
-    /// shares it.
-    obs_dim: Option<u32>,
+    /// Every stored record has this obs_dim (the run's observation size, fixed at creation), so
+    /// every batch shares it; records of another are refused (`rejected_obs_dim_total`).
+    obs_dim: u32,
     /// Bound: `replay.episode_queue_max`; the oldest is dropped when full.
     episodes: VecDeque<v1::EpisodeSummary>,
     episodes_total: u64,
@@ -210,6 +275,8 @@ pub struct ReplayStore {
     actors_tracked_max: usize,
     /// `explore_replay_rate_limit_wait_seconds` (a no-op without an exporter).
     rate_limit_wait: metrics::Histogram,
+    /// Snapshot counters (written by the snapshot thread, read by `summary`).
+    snapshot_stats: crate::summary::SnapshotStats,
 }
 
 /// Largest `SampleRequest::batch_size`, rows.
@@ -278,9 +345,15 @@ pub fn episode_to_proto(e: &EpisodeSummary) -> v1::EpisodeSummary {
 }
 
 impl ReplayStore {
-    /// An empty store sized from `[replay]`; the sampling stream is seeded with `seed`.
+    /// An empty store sized from `[replay]` for records of `obs_dim` (the run's observation
+    /// size, in `1..=OBS_CAPACITY`); the sampling stream is seeded with `seed`.
     /// `actors_tracked_max` bounds the per-actor table.
-    pub fn new(replay: &ReplaySection, seed: u64, actors_tracked_max: usize) -> Self {
+    pub fn new(replay: &ReplaySection, obs_dim: u32, seed: u64, actors_tracked_max: usize) -> Self {
+        assert!(
+            (1..=proto::records::OBS_CAPACITY as u32).contains(&obs_dim),
+            "obs_dim {obs_dim} outside 1..={}",
+            proto::records::OBS_CAPACITY
+        );
         let priorities = (replay.priority_exponent > 0.0).then(|| Priorities {
             tree: SumTree::new(replay.capacity as usize),
             settings: Prioritization {
@@ -303,7 +376,7 @@ impl ReplayStore {
             rejected_non_finite_total: 0,
             rejected_obs_dim_total: 0,
             rate_limit_wait_s_total: 0.0,
-            obs_dim: None,
+            obs_dim,
             episodes: VecDeque::with_capacity(replay.episode_queue_max as usize),
             episodes_total: 0,
             episodes_rejected_total: 0,
@@ -323,7 +396,83 @@ impl ReplayStore {
             episode_queue_max: replay.episode_queue_max as usize,
             actors_tracked_max: actors_tracked_max.max(1),
             rate_limit_wait: metrics::histogram!(crate::metrics::RATE_LIMIT_WAIT_SECONDS),
+            snapshot_stats: crate::summary::SnapshotStats::default(),
         }
+    }
+
+    /// The observation size every stored record has.
+    pub fn obs_dim(&self) -> u32 {
+        self.lock().obs_dim
+    }
+
+    /// The snapshot counters (set by [`crate::snapshot`]).
+    pub fn snapshot_stats(&self) -> &crate::summary::SnapshotStats {
+        &self.snapshot_stats
+    }
+
+    /// Begins a snapshot copy: the ring's length, capacity, obs_dim and whether it keeps
+    /// priorities, read under one short lock.
+    pub fn snapshot_start(&self) -> SnapshotStart {
+        let state = self.lock();
+        SnapshotStart {
+            len: state.ring.len(),
+            capacity: state.ring.capacity(),
+            obs_dim: state.obs_dim,
+            prioritized: state.priorities.is_some(),
+        }
+    }
+
+    /// Copies ring slots `start..end` (within the length at [`snapshot_start`](Self::snapshot_start);
+    /// the ring never shrinks) into `rows`, and with priorities their leaves into `leaves`, under
+    /// one lock hold. Both vectors are cleared first.
+    pub fn snapshot_chunk(&self, start: usize, end: usize, rows: &mut Vec<Transition>, leaves: &mut Vec<f64>) {
+        rows.clear();
+        leaves.clear();
+        let state = self.lock();
+        rows.extend_from_slice(state.ring.slots(start, end));
+        if let Some(p) = state.priorities.as_ref() {
+            leaves.extend((start..end).map(|slot| p.tree.get(slot)));
+        }
+    }
+
+    /// Ends a snapshot copy: every counter it records, read together under one lock.
+    pub fn snapshot_counters(&self) -> SnapshotCounters {
+        let state = self.lock();
+        SnapshotCounters {
+            next: state.ring.next() as u64,
+            inserts_total: state.inserts_total,
+            samples_total: state.samples_total,
+            batches_total: state.batches_total,
+            episodes_total: state.episodes_total,
+            max_leaf: state.priorities.as_ref().map_or(1.0, |p| p.max_leaf),
+        }
+    }
+
+    /// Replaces the rows and the continuity counters with a snapshot's (before serving starts).
+    /// With priorities, the snapshot's leaves are set (a snapshot without them gives every held
+    /// row the leaf 1.0); without, its leaves are dropped. The ring's capacity must be the
+    /// store's.
+    pub fn install(&self, restored: RestoredState) {
+        let mut state = self.lock();
+        let state = &mut *state;
+        assert_eq!(restored.ring.capacity(), state.ring.capacity(), "a restored ring has the store's capacity");
+        let len = restored.ring.len();
+        if let Some(p) = state.priorities.as_mut() {
+            let mut tree = SumTree::new(state.ring.capacity());
+            match restored.leaves.as_deref() {
+                Some(leaves) => tree.fill(leaves),
+                None => tree.fill(&vec![1.0; len]),
+            }
+            p.tree = tree;
+            p.max_leaf = if restored.leaves.is_some() { restored.counters.max_leaf } else { 1.0 };
+        }
+        state.ring = restored.ring;
+        state.inserts_total = restored.counters.inserts_total;
+        state.samples_total = restored.counters.samples_total;
+        state.batches_total = restored.counters.batches_total;
+        state.episodes_total = restored.counters.episodes_total;
+        self.inserts_total.store(state.inserts_total, Ordering::Release);
+        self.snapshot_stats.restored_rows.store(len as u64, Ordering::Relaxed);
     }
 
     fn lock(&self) -> MutexGuard<'_, State> {
@@ -366,7 +515,7 @@ impl ReplayStore {
         let mut state = self.lock();
         let state = &mut *state;
         if verdicts_ok {
-            let dim = *state.obs_dim.get_or_insert(records.first().map_or(0, |r| r.obs_dim));
+            let dim = state.obs_dim;
             if records.iter().all(|r| r.obs_dim == dim) {
                 for record in records {
                     self.track(state, record);
@@ -411,8 +560,7 @@ impl ReplayStore {
             Err(e) if e.is_layout() => count.rejected_layout += 1,
             Err(_) => count.rejected_other += 1,
             Ok(()) => {
-                let dim = *state.obs_dim.get_or_insert(record.obs_dim);
-                if record.obs_dim != dim {
+                if record.obs_dim != state.obs_dim {
                     count.rejected_other += 1;
                     state.rejected_obs_dim_total += 1;
                     return;
@@ -583,7 +731,7 @@ impl ReplayStore {
         }
         let state = &mut *state;
         let rows = n as usize;
-        let dim = state.obs_dim.expect("a non-empty ring has an obs_dim") as usize;
+        let dim = state.obs_dim as usize;
         let len = state.ring.len();
         let mut obs = Vec::with_capacity(rows * dim * 4);
         let mut next_obs = Vec::with_capacity(rows * dim * 4);
@@ -694,7 +842,12 @@ impl ReplayStore {
             actors_untracked_total: state.actors_untracked_total,
             priority_updates_total: state.priority_updates_total,
             priority_updates_stale_total: state.priority_updates_stale_total,
-            obs_dim: state.obs_dim.unwrap_or(0),
+            obs_dim: state.obs_dim,
+            snapshots_total: self.snapshot_stats.snapshots_total.load(Ordering::Relaxed),
+            snapshot_failures_total: self.snapshot_stats.failures_total.load(Ordering::Relaxed),
+            last_snapshot_s: f64::from_bits(self.snapshot_stats.last_seconds_bits.load(Ordering::Relaxed)),
+            last_snapshot_bytes: self.snapshot_stats.last_bytes.load(Ordering::Relaxed),
+            restored_rows: self.snapshot_stats.restored_rows.load(Ordering::Relaxed),
             actors,
         }
     }

@@ -3,6 +3,8 @@
 //! ([`ReplayStore::summary`](crate::store::ReplayStore::summary)); [`crate::metrics`] publishes
 //! them. Also named as `replay::store::{ActorTrack, ReplaySummary}`.
 
+use std::sync::atomic::AtomicU64;
+
 /// What replay tracks per actor id.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, serde::Serialize)]
 pub struct ActorTrack {
@@ -45,5 +47,31 @@ pub struct ReplaySummary {
     /// Prioritised replay: TD errors for keys no longer held (overwritten) or never issued.
     pub priority_updates_stale_total: u64,
     pub obs_dim: u32,
+    /// Snapshots written to `<run-dir>/replay/` by this process.
+    pub snapshots_total: u64,
+    /// Snapshot writes that failed (each retried at the next interval).
+    pub snapshot_failures_total: u64,
+    /// Time the last snapshot took to write, seconds (0 before the first).
+    pub last_snapshot_s: f64,
+    /// Size of the last snapshot file, bytes (0 before the first).
+    pub last_snapshot_bytes: u64,
+    /// Rows restored from a snapshot at start (0 on a fresh start).
+    pub restored_rows: u64,
     pub actors: Vec<ActorTrack>,
+}
+
+/// The snapshot counters, shared by the snapshot writer and the store's summary (atomics: the
+/// writer never takes the store's lock for them).
+#[derive(Debug, Default)]
+pub struct SnapshotStats {
+    /// Snapshots written.
+    pub snapshots_total: AtomicU64,
+    /// Snapshot writes that failed.
+    pub failures_total: AtomicU64,
+    /// The last snapshot's write time, seconds, as `f64::to_bits`.
+    pub last_seconds_bits: AtomicU64,
+    /// The last snapshot's size, bytes.
+    pub last_bytes: AtomicU64,
+    /// Rows restored at start.
+    pub restored_rows: AtomicU64,
 }

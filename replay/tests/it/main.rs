@@ -15,6 +15,8 @@ use std::sync::atomic::{AtomicU32, Ordering};
 use std::sync::Arc;
 use std::time::Duration;
 
+mod snapshot;
+
 static NEXT: AtomicU32 = AtomicU32::new(0);
 
 fn unique_prefix() -> String {
@@ -141,7 +143,7 @@ fn rate_limited_wait_times_out_wakes_on_insert_and_stops_on_shutdown() {
     section.sample_min_size = 100;
     section.samples_per_insert = 1.0;
     section.samples_per_insert_tolerance = 1.0;
-    let store = Arc::new(ReplayStore::new(&section, 7, 4));
+    let store = Arc::new(ReplayStore::new(&section, OBS_DIM as u32, 7, 4));
     // Empty: below min size, the bounded wait returns after its timeout.
     assert_eq!(store.wait_until_allowed(1, Duration::from_millis(30)), WaitOutcome::TimedOut);
     assert!(store.stats().rate_limit_wait_s_total > 0.0);
@@ -169,7 +171,7 @@ fn rate_limited_wait_times_out_wakes_on_insert_and_stops_on_shutdown() {
 
 #[test]
 fn store_counts_rejects_and_tracks_actors() {
-    let store = ReplayStore::new(&small_replay(), 1, 4);
+    let store = ReplayStore::new(&small_replay(), OBS_DIM as u32, 1, 4);
     let mut records: Vec<Transition> = (0..10).map(|i| record(i, 3)).collect();
     records[2].obs[7] = f32::NAN;
     records[4].layout_version = LAYOUT_VERSION + 1;
@@ -211,7 +213,7 @@ fn sources(batch: &v1::SampleBatch) -> Vec<u64> {
 
 #[test]
 fn prioritized_store_draws_by_td_error_weights_the_rows_and_skips_stale_keys() {
-    let uniform = ReplayStore::new(&small_replay(), 1, 4);
+    let uniform = ReplayStore::new(&small_replay(), OBS_DIM as u32, 1, 4);
     uniform.insert(&(0..20).map(|i| record(i, 1)).collect::<Vec<_>>());
     let batch = draw(&uniform, 8);
     assert!(batch.key.is_empty() && batch.weight.is_empty(), "uniform batches carry no keys or weights");
@@ -219,7 +221,7 @@ fn prioritized_store_draws_by_td_error_weights_the_rows_and_skips_stale_keys() {
 
     let replay =
         ReplaySection { priority_exponent: 1.0, importance_exponent: 0.5, priority_epsilon: 1e-3, ..small_replay() };
-    let store = ReplayStore::new(&replay, 1, 4);
+    let store = ReplayStore::new(&replay, OBS_DIM as u32, 1, 4);
     store.insert(&(0..100).map(|i| record(i, 1)).collect::<Vec<_>>());
     // New transitions share the largest priority so far: equal weights, keys = insert index.
     let batch = draw(&store, 100);
@@ -271,7 +273,7 @@ fn prioritized_store_draws_by_td_error_weights_the_rows_and_skips_stale_keys() {
 
 #[test]
 fn store_counts_lost_transitions_and_actor_restarts() {
-    let store = ReplayStore::new(&small_replay(), 1, 4);
+    let store = ReplayStore::new(&small_replay(), OBS_DIM as u32, 1, 4);
     let sequence = |s: &[u64], actor: u32| s.iter().map(|&i| record(i, actor)).collect::<Vec<_>>();
     store.insert(&sequence(&[0, 1, 2, 6, 7], 0)); // 3, 4, 5 overwritten in shared memory
     store.insert(&sequence(&[4, 5, 6], 1)); // joined late: nothing counted as lost
@@ -294,6 +296,11 @@ struct Server {
 
 impl Server {
     async fn start(prefix: &str, run_dir: PathBuf) -> Self {
+        Self::start_with(prefix, run_dir, false).await
+    }
+
+    /// With `fresh`: as the binary's `--fresh`.
+    async fn start_with(prefix: &str, run_dir: PathBuf, fresh: bool) -> Self {
         let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
         let address = listener.local_addr().unwrap();
         let run = RunSection {
@@ -303,7 +310,13 @@ impl Server {
             seed: 11,
             ..RunSection::default()
         };
-        let config = replay::ReplayConfig { run, replay: small_replay(), run_dir: Some(run_dir) };
+        let config = replay::ReplayConfig {
+            run,
+            replay: small_replay(),
+            run_dir: Some(run_dir),
+            obs_dim: OBS_DIM as u32,
+            fresh,
+        };
         let (stop, stopped) = tokio::sync::oneshot::channel::<()>();
         let task = tokio::spawn(replay::serve(config, listener, async move {
             let _ = stopped.await;
