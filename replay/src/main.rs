@@ -15,7 +15,7 @@ struct Cli {
     /// The run's TOML file.
     #[arg(long)]
     config: PathBuf,
-    /// Run directory (replay-summary.json goes here).
+    /// Run directory (replay-summary.json and the snapshots in replay/ go here).
     #[arg(long, default_value = ".")]
     run_dir: PathBuf,
     /// Override a field: section.field=value (repeatable).

@@ -272,6 +272,33 @@ fn prioritized_store_draws_by_td_error_weights_the_rows_and_skips_stale_keys() {
 }
 
 #[test]
+fn store_obs_dim_comes_from_the_run_file_and_other_sizes_are_refused() {
+    use proto::runfile::RunFile;
+    let sets = |s: &[&str]| s.iter().map(|s| s.to_string()).collect::<Vec<_>>();
+    let file = RunFile::parse("[laser]\nbeams = 30\n", "run.toml", &sets(&["observation.frontier=false"])).unwrap();
+    let config = replay::ReplayConfig::from_run_file(&file, None).unwrap();
+    assert_eq!(config.obs_dim, 30, "30 beams, no frontier features, no previous command (the default)");
+    assert!(!config.fresh);
+    let file = RunFile::parse("[laser]\nbeams = 30\n", "run.toml", &sets(&["observation.frontier=true"])).unwrap();
+    assert_eq!(replay::ReplayConfig::from_run_file(&file, None).unwrap().obs_dim, config.obs_dim + 3);
+    let bad = RunFile::parse("[laser]\nbeams = 0\n", "run.toml", &[]).unwrap();
+    let error = replay::ReplayConfig::from_run_file(&bad, None).unwrap_err().to_string();
+    assert!(error.starts_with("run.toml: laser.beams"), "{error}");
+
+    // The very first slice may not set another size: the store's is fixed at creation.
+    let store = ReplayStore::new(&small_replay(), OBS_DIM as u32, 1, 4);
+    let mut other: Vec<Transition> = (0..5).map(|i| record(i, 0)).collect();
+    for r in &mut other {
+        r.obs_dim = 20;
+    }
+    let count = store.insert(&other);
+    assert_eq!((count.accepted, count.rejected_other), (0, 5));
+    assert_eq!(store.summary().rejected_obs_dim_total, 5);
+    assert_eq!(store.insert(&[record(9, 0)]).accepted, 1);
+    assert_eq!(store.summary().obs_dim, OBS_DIM as u32);
+}
+
+#[test]
 fn store_counts_lost_transitions_and_actor_restarts() {
     let store = ReplayStore::new(&small_replay(), OBS_DIM as u32, 1, 4);
     let sequence = |s: &[u64], actor: u32| s.iter().map(|&i| record(i, actor)).collect::<Vec<_>>();
