@@ -223,7 +223,7 @@ stop_all() {
   local n
   for n in "${names[@]+"${names[@]}"}"; do case "$n" in actor-*) stop_one "${pid[$n]:-}" "$n" 10 ;; esac; done
   for n in "${names[@]+"${names[@]}"}"; do [ "$n" != learner ] || stop_one "${pid[$n]:-}" learner 30; done
-  for n in "${names[@]+"${names[@]}"}"; do [ "$n" != replay ] || stop_one "${pid[$n]:-}" replay 10; done
+  for n in "${names[@]+"${names[@]}"}"; do [ "$n" != replay ] || stop_one "${pid[$n]:-}" replay 60; done
   for n in "${names[@]+"${names[@]}"}"; do [ "$n" != prometheus ] || stop_one "${pid[$n]:-}" prometheus 10; done
   rm -f "$run_dir/pids"
   return 0

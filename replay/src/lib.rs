@@ -160,7 +160,7 @@ pub async fn serve(
     .max_decoding_message_size(message_max)
     .max_encoding_message_size(message_max);
     let mut server_stop = stop_rx.clone();
-    let server = tokio::spawn(tonic::transport::Server::builder().add_service(grpc).serve_with_incoming_shutdown(
+    let server = tokio::spawn(proto::grpc::server().add_service(grpc).serve_with_incoming_shutdown(
         tonic::transport::server::TcpIncoming::from(listener),
         async move {
             let _ = server_stop.wait_for(|stop| *stop).await;
