@@ -147,7 +147,7 @@ fn random_kills_under_local_sh_resume_within_ten_seconds() {
         let floor = updates().unwrap_or(0).max(if *victim == "learner" { 0 } else { before });
         let left = RESUME_WITHIN.saturating_sub(killed.elapsed()).as_secs().max(1);
         wait_for(left, &format!("round {round}: updates after killing {victim}"), || {
-            (updates()? > floor + 5).then_some(())
+            (updates()? > floor + 20).then_some(())
         });
         let took = killed.elapsed();
         assert!(took <= RESUME_WITHIN + Duration::from_secs(1), "round {round}: {victim} took {took:?}");
