@@ -112,6 +112,7 @@ fn random_kills_under_local_sh_resume_within_ten_seconds() {
         .then_some(())
     });
 
+    let mut learner_restarted = None;
     let victims = shuffled(vec!["replay", "learner", "actor-0", "actor-1", "replay", "learner"], 29);
     for (round, victim) in victims.iter().enumerate() {
         let pid = wait_for(30, &format!("{victim} running"), || pid_of(parent, victim));
@@ -127,6 +128,7 @@ fn random_kills_under_local_sh_resume_within_ten_seconds() {
         });
         match *victim {
             "learner" => {
+                learner_restarted = Some(Instant::now());
                 let resumed = wait_for(RESUME_WITHIN.as_secs(), "the restarted learner to answer", updates);
                 assert!(
                     resumed >= checkpoint,
@@ -164,6 +166,19 @@ fn random_kills_under_local_sh_resume_within_ten_seconds() {
     }
     let leftover: Vec<String> = shm_files().into_iter().filter(|f| !shm_before.contains(f)).collect();
     assert!(leftover.is_empty(), "shared memory left behind: {leftover:?}");
+    // The resumed learner went on with the run: its training seconds include the time of the
+    // processes before it, its episode count is episodes.csv's rows, and its log was appended to.
+    let summary = json(&dir.join("learner-summary.json"));
+    let since_restart = learner_restarted.expect("the learner was a victim").elapsed().as_secs_f64();
+    let train_seconds = summary["train_seconds"].as_f64().unwrap();
+    assert!(
+        train_seconds > since_restart + 2.0,
+        "training seconds {train_seconds} carry over the restarts ({since_restart:.1} s since the last)"
+    );
+    let rows = std::fs::read_to_string(dir.join("episodes.csv")).unwrap().lines().count() as u64 - 1;
+    assert_eq!(rows, summary["episodes"].as_u64().unwrap(), "episodes.csv holds one row per counted episode");
+    let log = std::fs::read_to_string(dir.join("logs/learner.log")).unwrap();
+    assert_eq!(log.matches("==== local.sh: restart").count(), 2, "the learner's log is appended to on each restart");
     let restarts = std::fs::read_to_string(dir.join("restarts.log")).unwrap_or_default();
     assert_eq!(restarts.lines().count(), victims.len(), "one restarts.log line per kill:\n{restarts}");
     std::fs::remove_dir_all(&dir).ok();
