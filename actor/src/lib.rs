@@ -229,6 +229,7 @@ pub fn run(config: ActorConfig, run_dir: PathBuf, stop: Arc<AtomicBool>) -> Resu
         (0..k).map(|env_id| ExplorationNoise::new(&config.noise, 2, (actor_id as u64) << 20 | env_id as u64)).collect();
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(episode_seed(config.run.seed, actor_id, u32::MAX, 0));
     let mut have_weights = false;
+    let mut said_warmup_done = false;
 
     // Shared memory: one slice of K transitions per tick, a wake-up after each send.
     let node = NodeBuilder::new().create::<ipc::Service>().map_err(|e| anyhow::anyhow!("iceoryx2 node: {e:?}"))?;
@@ -295,6 +296,10 @@ pub fn run(config: ActorConfig, run_dir: PathBuf, stop: Arc<AtomicBool>) -> Resu
         // One batched policy call, noise per env.
         batch.observations(&mut observations);
         // A (re)started actor of a run past its warm-up acts with the policy at once.
+        if !said_warmup_done && mailbox.warmup_done() && summary.env_steps < config.actor.random_steps {
+            said_warmup_done = true;
+            tracing::info!(actor_id, env_steps = summary.env_steps, "the run's warm-up is over: no random steps");
+        }
         let random = (summary.env_steps < config.actor.random_steps && !mailbox.warmup_done())
             || (!have_weights && config.actor.initial_policy == "random");
         if random {

@@ -79,6 +79,6 @@ mod tests {
         let mut obs = vec![1.0f32; 50];
         obs[24] = 0.1;
         assert_eq!(wander(&obs, 0)[0], 0.0);
-        assert_eq!(wander(&vec![1.0f32; 50], 0)[0], 0.4);
+        assert_eq!(wander(&[1.0f32; 50], 0)[0], 0.4);
     }
 }

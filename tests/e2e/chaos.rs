@@ -179,6 +179,12 @@ fn random_kills_under_local_sh_resume_within_ten_seconds() {
     assert_eq!(rows, summary["episodes"].as_u64().unwrap(), "episodes.csv holds one row per counted episode");
     let log = std::fs::read_to_string(dir.join("logs/learner.log")).unwrap();
     assert_eq!(log.matches("==== local.sh: restart").count(), 2, "the learner's log is appended to on each restart");
+    // A restarted actor does not redo the run's random warm-up.
+    for actor in ["actor-0", "actor-1"] {
+        let log = std::fs::read_to_string(dir.join(format!("logs/{actor}.log"))).unwrap();
+        let restarted = log.split("==== local.sh: restart").nth(1).expect("the actor was restarted");
+        assert!(restarted.contains("warm-up is over"), "{actor} skipped the warm-up after its restart:\n{restarted}");
+    }
     let restarts = std::fs::read_to_string(dir.join("restarts.log")).unwrap_or_default();
     assert_eq!(restarts.lines().count(), victims.len(), "one restarts.log line per kill:\n{restarts}");
     std::fs::remove_dir_all(&dir).ok();
