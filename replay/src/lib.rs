@@ -131,6 +131,12 @@ pub async fn serve(
             .await
             .map_err(|e| ReplayError::Io(format!("snapshot restore task: {e}")))??;
     }
+    // The ring is made resident now, not page by page as it fills: replay's memory is flat from
+    // the start (what a soak reads), and the machine's memory for replay.capacity is taken at once.
+    let resident_store = store.clone();
+    tokio::task::spawn_blocking(move || resident_store.make_resident())
+        .await
+        .map_err(|e| ReplayError::Io(format!("making the ring resident: {e}")))?;
     let receiver = receive::spawn(store.clone(), &run, &replay)?;
     let snapshot_every = Duration::from_secs(replay.snapshot_every_s);
     let kept = replay.snapshots_kept as usize;

@@ -30,6 +30,14 @@ impl<T: Copy> Ring<T> {
         Self { items: Vec::with_capacity(capacity), capacity, next: 0 }
     }
 
+    /// Writes zeros into the storage not yet used, so that the whole ring is resident memory
+    /// from now on instead of growing page by page as it fills (its length is unchanged).
+    pub fn make_resident(&mut self) {
+        for slot in self.items.spare_capacity_mut() {
+            *slot = std::mem::MaybeUninit::zeroed();
+        }
+    }
+
     /// Items held (never more than the capacity).
     pub fn len(&self) -> usize {
         self.items.len()
@@ -478,6 +486,12 @@ impl ReplayStore {
     fn lock(&self) -> MutexGuard<'_, State> {
         // A panic while holding the lock leaves plain counters behind: keep serving them.
         self.state.lock().unwrap_or_else(|e| e.into_inner())
+    }
+
+    /// Makes the ring's whole storage resident (see [`Ring::make_resident`]); call it before
+    /// serving, it holds the lock while it writes.
+    pub fn make_resident(&self) {
+        self.lock().ring.make_resident();
     }
 
     /// Asks every waiter to stop; later waits return [`WaitOutcome::Shutdown`] at once.

@@ -110,6 +110,20 @@ fn ring_never_exceeds_capacity_and_overwrites_oldest_first() {
     assert_eq!(ring.iter_oldest_first().copied().collect::<Vec<_>>(), vec![3, 4, 5]);
 }
 
+#[test]
+fn a_resident_ring_holds_what_it_held_and_fills_the_same() {
+    let mut ring = Ring::with_capacity(4);
+    ring.push(7u32);
+    ring.make_resident();
+    assert_eq!((ring.len(), ring.capacity()), (1, 4), "making it resident adds no item");
+    for i in 8..=12u32 {
+        ring.push(i);
+    }
+    assert_eq!(ring.iter_oldest_first().copied().collect::<Vec<_>>(), vec![9, 10, 11, 12]);
+    ring.make_resident(); // full: nothing left to touch
+    assert_eq!(ring.len(), 4);
+}
+
 // ---------------------------------------------------------------------------------------------
 // Rate limiter
 
