@@ -266,11 +266,9 @@ impl Trainer {
         self
     }
 
-    /// A validation round if one is due; keeps the best policy in `<run-dir>/best/`.
-    fn validate_if_due(&mut self) -> anyhow::Result<()> {
-        if !self.validator.as_ref().is_some_and(|v| v.due()) {
-            return Ok(());
-        }
+    /// A validation round (the caller checked it is due and the agent finite); keeps the best
+    /// policy in `<run-dir>/best/`.
+    fn validate(&mut self) -> anyhow::Result<()> {
         let keep = self.config.learner.final_average_rounds as usize;
         if keep > 1 {
             self.round_actors.push_back((self.agent.update_count(), self.agent.actor().valid()));
@@ -501,6 +499,12 @@ impl Trainer {
     pub fn publish(&mut self) -> anyhow::Result<()> {
         let version = self.agent.update_count();
         anyhow::ensure!(self.agent.is_finite(), "not publishing policy version {version}: it holds a non-finite value");
+        self.broadcast()
+    }
+
+    /// [`Trainer::publish`] for an agent already checked finite.
+    fn broadcast(&mut self) -> anyhow::Result<()> {
+        let version = self.agent.update_count();
         let frame = ddpg::weights::encode_actor(&self.config.agent, self.agent.actor(), version)
             .context("encoding the actor's weights")?;
         let published_unix_ns =
@@ -534,6 +538,11 @@ impl Trainer {
             "not writing a checkpoint at update {}: the agent holds a non-finite value",
             self.agent.update_count()
         );
+        self.write_checkpoint()
+    }
+
+    /// [`Trainer::checkpoint`] for an agent already checked finite.
+    fn write_checkpoint(&self) -> anyhow::Result<PathBuf> {
         let checkpoint = self.checkpoint_state(None)?;
         let path = write_checkpoint(
             &self.run_dir.join("checkpoints"),
@@ -650,19 +659,24 @@ impl Trainer {
             let why = format!("non-finite loss (critic {}, actor {})", report.critic_loss, report.actor_loss);
             return self.roll_back(&why);
         }
+        // Checked once, before anything of the agent leaves the update thread: a broadcast, a
+        // checkpoint, a validation round's best/ and rounds/ files.
         let publish = updates % self.config.learner.broadcast_every_updates == 0;
         let checkpoint = updates % self.config.learner.checkpoint_every_updates == 0;
-        if (publish || checkpoint) && !self.agent.is_finite() {
+        let validate = self.validator.as_ref().is_some_and(|v| v.due());
+        if (publish || checkpoint || validate) && !self.agent.is_finite() {
             return self.roll_back("a non-finite parameter");
         }
         if publish {
-            self.publish()?;
+            self.broadcast()?;
         }
         if checkpoint {
-            self.checkpoint()?;
+            self.write_checkpoint()?;
             self.rollbacks_in_a_row = 0;
         }
-        self.validate_if_due()?;
+        if validate {
+            self.validate()?;
+        }
         Ok(())
     }
 
@@ -704,7 +718,7 @@ impl Trainer {
             in_a_row = self.rollbacks_in_a_row,
             "divergence guard: rolled back to the newest checkpoint"
         );
-        self.publish()
+        self.broadcast() // checked finite above
     }
 
     /// Rollbacks so far.

@@ -1,6 +1,7 @@
 //! The gRPC transport settings every process shares: HTTP/2 keepalive pings on every client
 //! channel and server, so that a half-open peer (killed without a FIN, a cut link) is noticed
-//! within [`DEAD_PEER_WITHIN`] and the stream reconnects, instead of waiting on silence.
+//! within [`KEEPALIVE_INTERVAL`] + [`KEEPALIVE_TIMEOUT`] (4 s) and the stream reconnects, instead
+//! of waiting on silence.
 
 use std::time::Duration;
 use tonic::transport::{Endpoint, Server};
@@ -11,8 +12,6 @@ pub const KEEPALIVE_INTERVAL: Duration = Duration::from_secs(1);
 pub const KEEPALIVE_TIMEOUT: Duration = Duration::from_secs(3);
 /// TCP keepalive of the sockets (the kernel's probes, below HTTP/2).
 pub const TCP_KEEPALIVE: Duration = Duration::from_secs(5);
-/// A silent peer is noticed within this: one interval plus the timeout.
-pub const DEAD_PEER_WITHIN: Duration = Duration::from_secs(4);
 
 /// A client endpoint for `url` with the keepalives and a bounded connect time.
 pub fn endpoint(url: &str, connect_timeout: Duration) -> Result<Endpoint, tonic::transport::Error> {

@@ -65,18 +65,10 @@ fn newest_number(dir: &Path, prefix: &str) -> Option<u64> {
         .max()
 }
 
-/// A seeded shuffle (SplitMix64 draws, Fisher-Yates).
+/// A seeded shuffle (Fisher-Yates on `sim::seed::splitmix64` draws).
 fn shuffled<T>(mut items: Vec<T>, seed: u64) -> Vec<T> {
-    let mut state = seed;
-    let mut next = || {
-        state = state.wrapping_add(0x9E37_79B9_7F4A_7C15);
-        let mut z = state;
-        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-        z ^ (z >> 31)
-    };
     for i in (1..items.len()).rev() {
-        let j = (next() % (i as u64 + 1)) as usize;
+        let j = (sim::seed::splitmix64(seed, i as u64) % (i as u64 + 1)) as usize;
         items.swap(i, j);
     }
     items

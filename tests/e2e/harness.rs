@@ -254,6 +254,21 @@ pub fn wait_for<T>(seconds: u64, what: &str, mut probe: impl FnMut() -> Option<T
     }
 }
 
+/// A plain HTTP/1.0 GET on loopback: (status, body), or None if nothing answers.
+pub fn http_get(port: u16, path: &str) -> Option<(u16, String)> {
+    use std::io::{Read, Write};
+    let address = std::net::SocketAddr::from(([127, 0, 0, 1], port));
+    let mut stream = std::net::TcpStream::connect_timeout(&address, std::time::Duration::from_secs(2)).ok()?;
+    stream.set_read_timeout(Some(std::time::Duration::from_secs(10))).ok()?;
+    write!(stream, "GET {path} HTTP/1.0\r\nHost: 127.0.0.1:{port}\r\nConnection: close\r\n\r\n").ok()?;
+    let mut response = Vec::new();
+    stream.read_to_end(&mut response).ok()?;
+    let text = String::from_utf8_lossy(&response).into_owned();
+    let (head, body) = text.split_once("\r\n\r\n")?;
+    let status = head.split_whitespace().nth(1)?.parse().ok()?;
+    Some((status, body.to_string()))
+}
+
 /// Replay's stats over gRPC, if it answers.
 pub fn replay_stats(port: u16) -> Option<proto::v1::ReplayStats> {
     let runtime = tokio::runtime::Builder::new_current_thread().enable_all().build().unwrap();
