@@ -17,7 +17,7 @@ for spec in "1:actors1:" "2:actors2:" "1:actors1_full:actor.tick_sleep_ms=0"; do
   dir=$(mktemp -d)
   port_base=$((52000 + RANDOM % 5000))
   LOCAL_SH_BIN_DIR="$root/target/release" "$root/deploy/local.sh" --run-dir "$dir" --actors "$actors" \
-    --set "run.replay_address=\"127.0.0.1:$port_base\"" --set "run.learner_address=\"127.0.0.1:$((port_base + 1))\"" \
+    --set "run.replay_addresses=[\"127.0.0.1:$port_base\"]" --set "run.learner_address=\"127.0.0.1:$((port_base + 1))\"" \
     --set learner.episode_budget=100000000 --set learner.stop_mean_return=1e12 \
     --set learner.checkpoint_every_updates=1000000 "${sets[@]}" \
     > "$dir/local.log" 2>&1 &

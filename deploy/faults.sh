@@ -56,7 +56,7 @@ since() { awk -v a="$1" -v b="$(now)" 'BEGIN{printf "%.1f", b - a}'; }
 
 shm_before=$(shm_count)
 env --default-signal=INT "$root/deploy/local.sh" --no-build --run-dir "$run_dir" --metrics-port "$metrics_port" \
-  --set 'run.replay_address="127.0.0.1:50171"' --set 'run.learner_address="127.0.0.1:50172"' \
+  --set 'run.replay_addresses=["127.0.0.1:50171"]' --set 'run.learner_address="127.0.0.1:50172"' \
   ${pass[@]+"${pass[@]}"} > "$run_dir/local.sh.log" 2>&1 &
 local_pid=$!
 trap 'kill -INT "$local_pid" 2>/dev/null || true' EXIT

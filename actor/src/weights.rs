@@ -101,7 +101,8 @@ pub fn spawn_subscription(
     mailbox: Mailbox,
     stop: Arc<AtomicBool>,
 ) -> Result<std::thread::JoinHandle<()>> {
-    let address = format!("http://{}", config.run.learner_address);
+    let address = config.run.learner_address.clone();
+    let transport = proto::auth::Transport::from_run(&config.run)?;
     let actor_id = config.actor_id;
     let message_bytes_max = config.run.grpc_message_bytes_max as usize;
     let backoff_initial = Duration::from_millis(config.actor.reconnect_backoff_initial_ms);
@@ -121,9 +122,10 @@ pub fn spawn_subscription(
             });
             let mut backoff = backoff_initial;
             let mut streams_opened = 0u64;
+            let mut refusals = 0u64;
             let reconnects = metrics::counter!(crate::metrics::WEIGHT_STREAM_RECONNECTS_TOTAL);
             while !stop.load(Ordering::Relaxed) {
-                let result = subscribe_once(&address, actor_id, message_bytes_max, &mailbox, &stop, &mut || {
+                let result = subscribe_once(&transport, &address, actor_id, message_bytes_max, &mailbox, &stop, &mut || {
                     streams_opened += 1;
                     if streams_opened > 1 {
                         reconnects.increment(1);
@@ -136,7 +138,18 @@ pub fn spawn_subscription(
                 match result {
                     Ok(true) => backoff = backoff_initial, // got weights before the stream ended
                     Ok(false) => {}
-                    Err(error) => tracing::debug!(actor_id, %error, ?backoff, "learner unavailable; retrying"),
+                    Err(error) => match error.downcast_ref::<tonic::Status>() {
+                        // A wrong or missing token is the run's config, not a passing outage.
+                        Some(status) if status.code() == tonic::Code::Unauthenticated => {
+                            refusals += 1;
+                            // Bounded logging: the first ten, then at powers of two.
+                            if refusals <= 10 || refusals.is_power_of_two() {
+                                tracing::error!(actor_id, learner = %address, message = status.message(), refusals,
+                                    "the learner refused this actor's token");
+                            }
+                        }
+                        _ => tracing::debug!(actor_id, %error, ?backoff, "learner unavailable; retrying"),
+                    },
                 }
                 // Bounded backoff, woken early by stop.
                 let deadline = tokio::time::Instant::now() + backoff;
@@ -152,6 +165,7 @@ pub fn spawn_subscription(
 /// One subscription: connect, stream until it breaks or `stop`. `Ok(true)` if weights arrived.
 /// `opened` is called once the stream is open.
 async fn subscribe_once(
+    transport: &proto::auth::Transport,
     address: &str,
     actor_id: u32,
     message_bytes_max: usize,
@@ -159,7 +173,7 @@ async fn subscribe_once(
     stop: &AtomicBool,
     opened: &mut (dyn FnMut() + Send),
 ) -> Result<bool> {
-    let channel = proto::grpc::endpoint(address, Duration::from_secs(2))?.connect().await?;
+    let channel = transport.connect(address, None, Duration::from_secs(2)).await.map_err(anyhow::Error::msg)?;
     let mut client = LearnerClient::new(channel).max_decoding_message_size(message_bytes_max);
     let request = WeightsRequest { actor_id, have_version: mailbox.newest_version() };
     let mut stream = client.subscribe_weights(request).await?.into_inner();

@@ -165,6 +165,7 @@ pub fn encode_batch(batch: &Minibatch, obs_dim: usize, action_dim: usize) -> Sam
         policy_version: vec![0; batch.len()],
         episodes: Vec::new(),
         inserts_total: 0,
+        size: batch.len() as u64,
         key,
         weight: bytes(&batch.weight).into(),
     }

@@ -95,8 +95,8 @@ fn initial_state(config: &RunConfig, run_dir: &Path, resume: bool) -> anyhow::Re
 }
 
 /// Starts the learner: creates the run directory's files, loads the agent (from the newest
-/// checkpoint when `resume`), listens on `run.learner_address` (port 0 picks a free port, see
-/// [`RunningLearner::local_addr`]), starts the replay feed, the update thread and the progress
+/// checkpoint when `resume`), listens on `learner.listen_address`, else `run.learner_address` (port 0 picks a free port, see
+/// [`RunningLearner::local_addr`]; off loopback only with a token), starts the replay feed, the update thread and the progress
 /// log. Must be called inside a tokio runtime.
 pub async fn start(
     config: RunConfig,
@@ -120,10 +120,16 @@ pub async fn start(
     }
     .with_context(|| format!("opening {}", log_path.display()))?;
 
-    let address: SocketAddr = config.run.learner_address.parse().context("run.learner_address")?;
-    let listener = tokio::net::TcpListener::bind(address)
-        .await
-        .with_context(|| format!("cannot listen on run.learner_address {address}"))?;
+    let transport = proto::auth::Transport::from_run(&config.run)
+        .map_err(|e| anyhow::anyhow!("{}: {e}", config.file))?;
+    let address: SocketAddr =
+        config.learner.listen_socket(&config.run).map_err(|e| anyhow::anyhow!("{}: {e}", config.file))?;
+    // Refused before binding: nothing listens off loopback without a token, even briefly.
+    transport
+        .check_listen("learner.listen_address", address)
+        .map_err(|e| anyhow::anyhow!("{}: {e}", config.file))?;
+    let listener =
+        tokio::net::TcpListener::bind(address).await.with_context(|| format!("cannot listen on {address}"))?;
     let local_addr = listener.local_addr().context("the learner's listening address")?;
 
     let progress: SharedProgress = Arc::new(Mutex::new(Progress::default()));
@@ -132,19 +138,24 @@ pub async fn start(
     let message_bytes_max = config.run.grpc_message_bytes_max as usize;
     let service = LearnerService::new(weights_rx, shutdown_rx.clone(), progress.clone());
     let mut server_shutdown = shutdown_rx.clone();
+    let mut server_builder = transport.server().map_err(|e| anyhow::anyhow!("{}: {e}", config.file))?;
+    let grpc = tonic::service::interceptor::InterceptedService::new(
+        service.into_server(message_bytes_max),
+        transport.server_auth(),
+    );
     let server = tokio::spawn(
-        proto::grpc::server().add_service(service.into_server(message_bytes_max)).serve_with_incoming_shutdown(
+        server_builder.add_service(grpc).serve_with_incoming_shutdown(
             tonic::transport::server::TcpIncoming::from(listener),
             async move {
                 let _ = server_shutdown.wait_for(|stop| *stop).await;
             },
         ),
     );
-    tracing::info!(address = %local_addr, "learner serving weights");
+    tracing::info!(address = %local_addr, token = transport.has_token(), tls = transport.client_tls(), "learner serving weights");
 
     let validator = validate::Validator::new(config.sim.clone(), &config.base_dir(), &config.learner, run_dir)?;
     let priorities = if config.replay.priority_exponent > 0.0 {
-        Some(priorities::spawn(&config.run.replay_address, message_bytes_max, stop.subscribe())?)
+        Some(priorities::spawn(transport.clone(), message_bytes_max, stop.subscribe()))
     } else {
         None
     };
@@ -165,11 +176,12 @@ pub async fn start(
     let (feed_tx, feed_rx) = mpsc::channel(prefetch as usize);
     let feed = tokio::spawn(run_feed(
         FeedConfig {
-            replay_address: config.run.replay_address.clone(),
+            replay_addresses: config.run.replay_addresses.clone(),
             batch_size: config.agent.minibatch_size as u32,
             prefetch,
             message_bytes_max,
             timeout: Duration::from_secs_f64(config.learner.replay_timeout_s),
+            transport,
         },
         feed_tx,
         stop.subscribe(),

@@ -1,4 +1,4 @@
-//! `learner --config FILE --run-dir DIR [--resume] [--set section.field=value]...`
+//! `learner --config FILE --run-dir DIR [--resume | --resume-if-checkpoint] [--set section.field=value]...`
 //!
 //! Parses the config, installs the signal handlers and runs [`learner::run`]. Exit status 0 when
 //! a stop rule or a signal ended training (summary written), 2 for a bad config, 1 for any other
@@ -26,8 +26,12 @@ struct Cli {
     #[arg(long, value_name = "DIR")]
     run_dir: PathBuf,
     /// Continue from the newest checkpoint in DIR/checkpoints.
-    #[arg(long)]
+    #[arg(long, conflicts_with = "resume_if_checkpoint")]
     resume: bool,
+    /// Continue from the newest checkpoint when DIR/checkpoints holds one, else start fresh (for a
+    /// supervisor that restarts the learner with the same arguments, such as Kubernetes).
+    #[arg(long)]
+    resume_if_checkpoint: bool,
     /// Override one config field, `section.field=value` (value in TOML syntax); repeatable.
     #[arg(long = "set", value_name = "SECTION.FIELD=VALUE")]
     sets: Vec<String>,
@@ -82,6 +86,33 @@ fn main() -> ExitCode {
             return ExitCode::from(2);
         }
     }
+    // The transport's settings are the config's too: a missing token off loopback is exit 2.
+    let transport = proto::auth::Transport::from_run(&config.run).and_then(|transport| {
+        let address = config.learner.listen_socket(&config.run).map_err(|e| proto::auth::TransportError {
+            field: e.field,
+            message: e.message,
+        })?;
+        transport.check_listen("learner.listen_address", address)
+    });
+    if let Err(error) = transport {
+        eprintln!("error: {}: {error}", config.file);
+        return ExitCode::from(2);
+    }
+    let resume = if cli.resume_if_checkpoint {
+        // An unreadable folder is an error, not a fresh start over the run's checkpoints.
+        match run::checkpoint::list_checkpoints(&learner::checkpoints_dir(&cli.run_dir)) {
+            Ok(found) => !found.is_empty(),
+            Err(error) => {
+                eprintln!("error: --resume-if-checkpoint: {error}");
+                return ExitCode::FAILURE;
+            }
+        }
+    } else {
+        cli.resume
+    };
+    if cli.resume_if_checkpoint {
+        tracing::info!(resume, "--resume-if-checkpoint");
+    }
     // gRPC (server, replay client) needs little: the updates run on their own thread.
     let runtime = match tokio::runtime::Builder::new_multi_thread().worker_threads(2).enable_all().build() {
         Ok(runtime) => runtime,
@@ -93,7 +124,7 @@ fn main() -> ExitCode {
     let result = runtime.block_on(async {
         let stop = StopHandle::new();
         tokio::spawn(watch_signals(stop.clone()));
-        learner::run(config, &cli.run_dir, cli.resume, stop).await
+        learner::run(config, &cli.run_dir, resume, stop).await
     });
     match result {
         Ok(_) => ExitCode::SUCCESS,

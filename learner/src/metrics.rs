@@ -33,8 +33,19 @@ pub const EPISODES_TOTAL: &str = "explore_learner_episodes_total";
 pub const STOP_WINDOW_MEAN_RETURN: &str = "explore_learner_stop_window_mean_return";
 /// Minibatches refused as malformed.
 pub const MALFORMED_BATCHES_TOTAL: &str = "explore_learner_malformed_batches_total";
-/// Sample streams from replay opened after the first (replay restarted or a stream broke).
+/// Sample streams from a replay shard opened after its first (it restarted or a stream broke),
+/// label `shard`.
 pub const REPLAY_RECONNECTS_TOTAL: &str = "explore_learner_replay_reconnects_total";
+/// Replay shards the learner samples (the addresses `run.replay_addresses` resolve to).
+pub const SHARDS: &str = "explore_learner_shards";
+/// 1 while the shard's sample stream is open, else 0, label `shard` (`IP:port`).
+pub const SHARD_UP: &str = "explore_learner_shard_up";
+/// Rows the shard held at its newest batch, label `shard`.
+pub const SHARD_SIZE: &str = "explore_learner_shard_size";
+/// Rows taken from the shard, label `shard`.
+pub const SHARD_ROWS_SAMPLED_TOTAL: &str = "explore_learner_shard_rows_sampled_total";
+/// Episode summaries that came from the shard, label `shard`.
+pub const SHARD_EPISODES_TOTAL: &str = "explore_learner_shard_episodes_total";
 /// 1 when this process resumed from a checkpoint (`--resume`), 0 for a fresh start.
 pub const RESUMED: &str = "explore_learner_resumed";
 /// Checkpoints written.
@@ -144,7 +155,12 @@ impl LearnerMetrics {
         describe_counter!(EPISODES_TOTAL, "Episodes counted toward the episode budget.");
         describe_gauge!(STOP_WINDOW_MEAN_RETURN, "Mean return of the stop rule's window of recent episodes.");
         describe_counter!(MALFORMED_BATCHES_TOTAL, "Minibatches refused as malformed.");
-        describe_counter!(REPLAY_RECONNECTS_TOTAL, "Sample streams from replay opened after the first.");
+        describe_counter!(REPLAY_RECONNECTS_TOTAL, "Sample streams from a replay shard opened after its first.");
+        describe_gauge!(SHARDS, "Replay shards sampled (the addresses run.replay_addresses resolve to).");
+        describe_gauge!(SHARD_UP, "1 while the replay shard's sample stream is open, else 0.");
+        describe_gauge!(SHARD_SIZE, "Rows the replay shard held at its newest minibatch.");
+        describe_counter!(SHARD_ROWS_SAMPLED_TOTAL, "Rows the learner took from the replay shard.");
+        describe_counter!(SHARD_EPISODES_TOTAL, "Episode summaries that came from the replay shard.");
         describe_gauge!(RESUMED, "1 when this learner process resumed from a checkpoint, 0 for a fresh start.");
         describe_counter!(CHECKPOINTS_TOTAL, "Checkpoints written.");
         describe_counter!(

@@ -587,7 +587,12 @@ impl Trainer {
     /// Counts a batch's episodes, then updates on its transitions unless a stop rule or a stop
     /// request came first.
     #[allow(clippy::manual_is_multiple_of)] // u64::is_multiple_of is newer than rust-version 1.85.
-    fn on_batch(&mut self, mut batch: proto::v1::SampleBatch, stop: &StopHandle) -> anyhow::Result<()> {
+    fn on_batch(
+        &mut self,
+        mut batch: proto::v1::SampleBatch,
+        shard: crate::feed::ShardName,
+        stop: &StopHandle,
+    ) -> anyhow::Result<()> {
         self.inserts_total = self.inserts_total.max(batch.inserts_total);
         for episode in &batch.episodes {
             self.episodes += 1;
@@ -635,7 +640,7 @@ impl Trainer {
         if let Some(sender) = self.priorities.as_ref() {
             // decode_batch checked one key per row; the agent kept one |TD error| per row.
             if !batch.key.is_empty() && self.agent.td_abs().len() == batch.key.len() {
-                sender.send(std::mem::take(&mut batch.key), self.agent.take_td_abs());
+                sender.send(shard, std::mem::take(&mut batch.key), self.agent.take_td_abs());
             }
         }
         self.metrics.updates.increment(1);
@@ -748,8 +753,8 @@ impl Trainer {
             let event = feed.blocking_recv();
             self.metrics.minibatch_wait_seconds.record(wait_start.elapsed().as_secs_f64());
             match event {
-                Some(FeedEvent::Batch(batch)) => {
-                    if let Err(error) = self.on_batch(batch, &stop) {
+                Some(FeedEvent::Batch(batch, shard)) => {
+                    if let Err(error) = self.on_batch(batch, shard, &stop) {
                         break Err(error);
                     }
                 }

@@ -2,8 +2,9 @@
 //! tonic from the build script, with protox: no protoc binary), the shared-memory record types
 //! ([`records`]), the iceoryx2 service names ([`services`]), the process config sections
 //! ([`sections`]), the Prometheus exporter every process installs ([`metrics`]) and the shared
-//! gRPC keepalives ([`grpc`]).
+//! gRPC keepalives ([`grpc`]) and the token and TLS of every gRPC server and client ([`auth`]).
 
+pub mod auth;
 pub mod grpc;
 pub mod metrics;
 pub mod records;

@@ -46,10 +46,55 @@ fn range_f64(field: &str, value: f64, lo: f64, hi: f64) -> Result<(), SectionErr
     check(field, value.is_finite() && value >= lo && value <= hi, || format!("must be in [{lo}, {hi}], got {value}"))
 }
 
-fn address(field: &str, value: &str) -> Result<(), SectionError> {
-    check(field, value.parse::<std::net::SocketAddr>().is_ok(), || {
-        format!("must be an IP:port socket address such as 127.0.0.1:50061, got \"{value}\"")
+/// A `host:port` others connect to: an `IP:port` (port 0 = a free one, where the same field is
+/// also the listen address) or a DNS name and a port in [1, 65535].
+fn host_port(field: &str, value: &str) -> Result<(), SectionError> {
+    let ok = value.parse::<std::net::SocketAddr>().is_ok()
+        || value.rsplit_once(':').is_some_and(|(host, port)| {
+            let name_ok = !host.is_empty()
+                && host.len() <= 253
+                && host.split('.').all(|label| {
+                    !label.is_empty()
+                        && label.len() <= 63
+                        && label.chars().all(|c| c.is_ascii_alphanumeric() || c == '-')
+                        && !label.starts_with('-')
+                        && !label.ends_with('-')
+                });
+            name_ok && port.parse::<u16>().is_ok_and(|p| p > 0)
+        });
+    check(field, ok, || {
+        format!(
+            "must be host:port, the host an IP or a DNS name (such as 127.0.0.1:50061 \
+             or explore-replay.explore.svc:50061), got \"{value}\""
+        )
     })
+}
+
+/// A listen address: `setting` when set, else `fallback` (the address others connect to); either
+/// way an `IP:port`.
+fn listen_address(
+    field: &str,
+    setting: &str,
+    fallback_field: &str,
+    fallback: Option<&str>,
+) -> Result<std::net::SocketAddr, SectionError> {
+    if !setting.is_empty() {
+        return setting.parse().map_err(|_| SectionError {
+            field: field.into(),
+            message: format!("must be empty or an IP:port socket address such as 0.0.0.0:50061, got \"{setting}\""),
+        });
+    }
+    match fallback.map(|f| f.parse::<std::net::SocketAddr>()) {
+        Some(Ok(address)) => Ok(address),
+        _ => Err(SectionError {
+            field: field.into(),
+            message: format!(
+                "is empty, so the address to listen on is {fallback_field}, which must then be one IP:port, got {}: \
+                 set {field} (such as 0.0.0.0:50061)",
+                fallback.map_or_else(|| "several entries".to_string(), |f| format!("\"{f}\""))
+            ),
+        }),
+    }
 }
 
 /// A metrics listen address: empty (metrics off) or `IP:port` with a port above 0.
@@ -69,6 +114,9 @@ fn metrics_address(field: &str, value: &str) -> Result<Option<std::net::SocketAd
     }
 }
 
+/// Most replay shards (entries of `run.replay_addresses`, and addresses they resolve to).
+pub const REPLAY_SHARDS_MAX: usize = 64;
+
 /// `[run]`: what every process of one run shares.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -77,10 +125,23 @@ pub struct RunSection {
     pub service_prefix: String,
     /// Largest number of actor processes in the run: sizes the shared-memory services, count.
     pub actors_max: u32,
-    /// The replay server's gRPC address.
-    pub replay_address: String,
-    /// The learner's gRPC address.
+    /// Where the learner reaches the replay shards (one per host), `host:port` each: the host an
+    /// IP or a DNS name, a name standing for every address it resolves to (a Kubernetes headless
+    /// Service), re-resolved while the learner runs.
+    pub replay_addresses: Vec<String>,
+    /// Where the actors reach the learner, `host:port` (IP or DNS name).
     pub learner_address: String,
+    /// File holding the run's shared gRPC token (or the environment's `EXPLORE_AUTH_TOKEN`; not
+    /// both). Required by a server listening off loopback; empty = none.
+    pub auth_token_file: String,
+    /// The gRPC servers' TLS certificate chain, PEM (empty with `tls_key_file` = no TLS).
+    pub tls_cert_file: String,
+    /// The gRPC servers' TLS private key, PEM.
+    pub tls_key_file: String,
+    /// The clients' trusted CA certificate, PEM; set = every client connects over TLS.
+    pub tls_ca_file: String,
+    /// The name the clients check in the servers' certificate (empty = the address's host).
+    pub tls_server_name: String,
     /// Largest gRPC message, bytes (both directions, server and client).
     pub grpc_message_bytes_max: u64,
     /// Base seed of the run; each process derives its own streams from it.
@@ -92,8 +153,13 @@ impl Default for RunSection {
         Self {
             service_prefix: "explore".into(),
             actors_max: 16,
-            replay_address: "127.0.0.1:50061".into(),
+            replay_addresses: vec!["127.0.0.1:50061".into()],
             learner_address: "127.0.0.1:50062".into(),
+            auth_token_file: String::new(),
+            tls_cert_file: String::new(),
+            tls_key_file: String::new(),
+            tls_ca_file: String::new(),
+            tls_server_name: String::new(),
             grpc_message_bytes_max: 16 << 20,
             seed: 1,
         }
@@ -111,8 +177,22 @@ impl RunSection {
             || format!("must be 1 to 64 of [A-Za-z0-9_-], got \"{}\"", self.service_prefix),
         )?;
         range_u64("run.actors_max", self.actors_max as u64, 1, 256)?;
-        address("run.replay_address", &self.replay_address)?;
-        address("run.learner_address", &self.learner_address)?;
+        check("run.replay_addresses", (1..=REPLAY_SHARDS_MAX).contains(&self.replay_addresses.len()), || {
+            format!("must list 1 to {REPLAY_SHARDS_MAX} host:port entries, got {}", self.replay_addresses.len())
+        })?;
+        for (i, entry) in self.replay_addresses.iter().enumerate() {
+            host_port("run.replay_addresses", entry)?;
+            check("run.replay_addresses", !self.replay_addresses[..i].contains(entry), || {
+                format!("lists \"{entry}\" twice")
+            })?;
+        }
+        host_port("run.learner_address", &self.learner_address)?;
+        check("run.tls_key_file", self.tls_cert_file.is_empty() == self.tls_key_file.is_empty(), || {
+            "run.tls_cert_file and run.tls_key_file go together: set both (TLS) or neither".into()
+        })?;
+        check("run.tls_server_name", self.tls_server_name.is_empty() || !self.tls_ca_file.is_empty(), || {
+            "is only used with run.tls_ca_file (the clients' TLS): set that too, or leave this empty".into()
+        })?;
         range_u64("run.grpc_message_bytes_max", self.grpc_message_bytes_max, 1 << 16, 1 << 30)
     }
 }
@@ -244,6 +324,9 @@ pub struct ReplaySection {
     pub episode_queue_max: u32,
     /// How long the receive loop sleeps in its WaitSet without a wake-up, milliseconds.
     pub wait_timeout_ms: u64,
+    /// Where this replay shard listens for gRPC, `IP:port` (such as 0.0.0.0:50061 in a pod); empty
+    /// = the one entry of `run.replay_addresses`.
+    pub listen_address: String,
     /// Where replay serves Prometheus metrics, `IP:port`. Empty = off (the default;
     /// `deploy/local.sh` assigns a port).
     pub metrics_address: String,
@@ -277,6 +360,7 @@ impl Default for ReplaySection {
             slice_len_max: 1024,
             episode_queue_max: 10_000,
             wait_timeout_ms: 100,
+            listen_address: String::new(),
             metrics_address: String::new(),
             priority_exponent: 0.0,
             importance_exponent: 0.4,
@@ -305,7 +389,20 @@ impl ReplaySection {
         range_f64("replay.priority_epsilon", self.priority_epsilon, 1e-9, 1000.0)?;
         range_u64("replay.snapshot_every_s", self.snapshot_every_s, 0, 86_400)?;
         range_u64("replay.snapshots_kept", self.snapshots_kept as u64, 1, 100)?;
+        if !self.listen_address.is_empty() {
+            listen_address("replay.listen_address", &self.listen_address, "", None)?;
+        }
         metrics_address("replay.metrics_address", &self.metrics_address).map(|_| ())
+    }
+
+    /// Where this shard listens: `replay.listen_address`, else the one entry of
+    /// `run.replay_addresses` (then an `IP:port`).
+    pub fn listen_socket(&self, run: &RunSection) -> Result<std::net::SocketAddr, SectionError> {
+        let single = match run.replay_addresses.as_slice() {
+            [one] => Some(one.as_str()),
+            _ => None,
+        };
+        listen_address("replay.listen_address", &self.listen_address, "run.replay_addresses", single)
     }
 
     /// The metrics listen address (`None` when off); call after [`validate`](Self::validate).
@@ -375,8 +472,12 @@ pub struct LearnerSection {
     pub final_select_coverage_slack: f64,
     /// Period of the one-line progress log, seconds.
     pub progress_period_s: f64,
-    /// Longest wait for replay (connect or a batch) before the learner gives up, seconds.
+    /// Longest time without a minibatch from any replay shard (none reachable, or all silent)
+    /// before the learner gives up, seconds.
     pub replay_timeout_s: f64,
+    /// Where the learner listens for gRPC, `IP:port` (such as 0.0.0.0:50062 in a pod); empty =
+    /// `run.learner_address` (then an `IP:port`).
+    pub listen_address: String,
     /// Where the learner serves Prometheus metrics, `IP:port`. Empty = off (the default;
     /// `deploy/local.sh` assigns a port).
     pub metrics_address: String,
@@ -405,6 +506,7 @@ impl Default for LearnerSection {
             final_select_coverage_slack: 0.015,
             progress_period_s: 5.0,
             replay_timeout_s: 120.0,
+            listen_address: String::new(),
             metrics_address: String::new(),
         }
     }
@@ -476,7 +578,16 @@ impl LearnerSection {
         }
         range_f64("learner.progress_period_s", self.progress_period_s, 0.05, 3600.0)?;
         range_f64("learner.replay_timeout_s", self.replay_timeout_s, 0.1, 86_400.0)?;
+        if !self.listen_address.is_empty() {
+            listen_address("learner.listen_address", &self.listen_address, "", None)?;
+        }
         metrics_address("learner.metrics_address", &self.metrics_address).map(|_| ())
+    }
+
+    /// Where the learner listens: `learner.listen_address`, else `run.learner_address` (then an
+    /// `IP:port`).
+    pub fn listen_socket(&self, run: &RunSection) -> Result<std::net::SocketAddr, SectionError> {
+        listen_address("learner.listen_address", &self.listen_address, "run.learner_address", Some(&run.learner_address))
     }
 
     /// The metrics listen address (`None` when off); call after [`validate`](Self::validate).

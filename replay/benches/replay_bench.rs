@@ -66,7 +66,7 @@ fn run_section(prefix: &str, address: &str) -> RunSection {
     RunSection {
         service_prefix: prefix.into(),
         actors_max: 4,
-        replay_address: address.into(),
+        replay_addresses: vec![address.into()],
         grpc_message_bytes_max: 64 << 20,
         seed: 1,
         ..RunSection::default()
@@ -107,6 +107,7 @@ async fn grpc_benches(records: &[Transition]) -> (f64, f64) {
         run_dir: None,
         obs_dim: OBS_DIM as u32,
         fresh: false,
+        transport: proto::auth::Transport::default(),
     };
     let (stop, stopped) = tokio::sync::oneshot::channel::<()>();
     let server = tokio::spawn(replay::serve(config, listener, async move {

@@ -59,6 +59,8 @@ pub struct ReplayConfig {
     pub obs_dim: u32,
     /// Start empty: move existing snapshots aside instead of restoring the newest (`--fresh`).
     pub fresh: bool,
+    /// The gRPC server's token and TLS (from `[run]` and the environment).
+    pub transport: proto::auth::Transport,
 }
 
 impl ReplayConfig {
@@ -70,7 +72,9 @@ impl ReplayConfig {
         let replay: ReplaySection = file.section("replay")?;
         replay.validate().map_err(|e| file.invalid(e))?;
         let obs_dim = observation_dim(file)?;
-        Ok(Self { run, replay, run_dir, obs_dim, fresh: false })
+        let transport = proto::auth::Transport::from_run(&run)
+            .map_err(|e| RunFileError { file: file.file.clone(), field: e.field, message: e.message })?;
+        Ok(Self { run, replay, run_dir, obs_dim, fresh: false, transport })
     }
 
     /// Loads `path` with `--set` overrides.
@@ -98,16 +102,16 @@ pub fn observation_dim(file: &RunFile) -> Result<u32, RunFileError> {
     Ok(dim as u32)
 }
 
-/// Runs the replay server on `config.run.replay_address` until `shutdown` completes.
+/// Runs the replay server on `replay.listen_address` (else the one entry of
+/// `run.replay_addresses`) until `shutdown` completes.
 pub async fn run(
     config: ReplayConfig,
     shutdown: impl Future<Output = ()> + Send,
 ) -> Result<ReplaySummary, ReplayError> {
-    let address: SocketAddr = config
-        .run
-        .replay_address
-        .parse()
-        .map_err(|e| ReplayError::Grpc(format!("run.replay_address {}: {e}", config.run.replay_address)))?;
+    let address: SocketAddr =
+        config.replay.listen_socket(&config.run).map_err(|e| ReplayError::Grpc(e.to_string()))?;
+    // Refused before binding: nothing listens off loopback without a token, even briefly.
+    config.transport.check_listen("replay.listen_address", address).map_err(|e| ReplayError::Grpc(e.to_string()))?;
     let listener =
         tokio::net::TcpListener::bind(address).await.map_err(|e| ReplayError::Grpc(format!("bind {address}: {e}")))?;
     serve(config, listener, shutdown).await
@@ -120,8 +124,10 @@ pub async fn serve(
     listener: tokio::net::TcpListener,
     shutdown: impl Future<Output = ()> + Send,
 ) -> Result<ReplaySummary, ReplayError> {
-    let ReplayConfig { run, replay, run_dir, obs_dim, fresh } = config;
+    let ReplayConfig { run, replay, run_dir, obs_dim, fresh, transport } = config;
     let local = listener.local_addr().map_err(|e| ReplayError::Grpc(e.to_string()))?;
+    transport.check_listen("replay.listen_address", local).map_err(|e| ReplayError::Grpc(e.to_string()))?;
+    let server_builder = transport.server().map_err(|e| ReplayError::Grpc(e.to_string()))?;
     // Per-actor table bound: four ids per actor slot (restarted actors take new ids).
     let store = Arc::new(ReplayStore::new(&replay, obs_dim, run.seed, run.actors_max as usize * 4));
     let snapshot_dir = run_dir.as_ref().map(|dir| dir.join(snapshot::DIR));
@@ -153,6 +159,7 @@ pub async fn serve(
         episodes = %proto::services::episodes_name(&run.service_prefix),
         wake = %proto::services::wake_name(&run.service_prefix),
         capacity = replay.capacity,
+        token = transport.has_token(),
         "replay started"
     );
 
@@ -165,8 +172,10 @@ pub async fn serve(
     ))
     .max_decoding_message_size(message_max)
     .max_encoding_message_size(message_max);
+    let grpc = tonic::service::interceptor::InterceptedService::new(grpc, transport.server_auth());
     let mut server_stop = stop_rx.clone();
-    let server = tokio::spawn(proto::grpc::server().add_service(grpc).serve_with_incoming_shutdown(
+    let mut server_builder = server_builder;
+    let server = tokio::spawn(server_builder.add_service(grpc).serve_with_incoming_shutdown(
         tonic::transport::server::TcpIncoming::from(listener),
         async move {
             let _ = server_stop.wait_for(|stop| *stop).await;

@@ -30,13 +30,14 @@ impl ReplayService {
 
 type BatchStream = Pin<Box<dyn Stream<Item = Result<v1::SampleBatch, Status>> + Send>>;
 
-fn empty_batch(episodes: Vec<v1::EpisodeSummary>, inserts_total: u64) -> v1::SampleBatch {
+fn empty_batch(episodes: Vec<v1::EpisodeSummary>, stats: &v1::ReplayStats) -> v1::SampleBatch {
     v1::SampleBatch {
         count: 0,
         obs_dim: 0,
         action_dim: proto::records::ACTION_DIM as u32,
         episodes,
-        inserts_total,
+        inserts_total: stats.inserts_total,
+        size: stats.size,
         ..Default::default()
     }
 }
@@ -65,7 +66,7 @@ fn produce(
                     }
                     continue;
                 }
-                empty_batch(episodes, store.stats().inserts_total)
+                empty_batch(episodes, &store.stats())
             }
         };
         let mut item = Some(Ok(batch));

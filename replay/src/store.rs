@@ -802,6 +802,7 @@ impl ReplayStore {
             policy_version,
             episodes: state.episodes.drain(..).collect(),
             inserts_total: state.inserts_total,
+            size: state.ring.len() as u64,
             key: keys,
             weight: weight.into(),
         }))

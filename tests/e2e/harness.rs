@@ -293,7 +293,7 @@ pub fn learner_status(port: u16) -> Option<proto::v1::LearnerStatus> {
 /// frequent broadcasts. Later `--set`s override these (they apply in order).
 pub fn tiny_sets(replay_port: u16, learner_port: u16) -> Vec<String> {
     [
-        format!("run.replay_address=\"127.0.0.1:{replay_port}\""),
+        format!("run.replay_addresses=[\"127.0.0.1:{replay_port}\"]"),
         format!("run.learner_address=\"127.0.0.1:{learner_port}\""),
         "episode.max_steps=30".into(),
         "actor.envs=2".into(),

@@ -9,6 +9,7 @@ mod chaos;
 mod divergence;
 mod faults;
 mod harness;
+mod k8s;
 mod keepalive;
 mod local_sh;
 mod metrics;

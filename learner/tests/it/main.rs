@@ -7,6 +7,7 @@ mod checkpoints;
 mod configs;
 mod fake_replay;
 mod runs;
+mod shards;
 
 /// A tiny run file: 4 laser beams, small networks, small batches. `replay_address` is filled in
 /// by the caller.
@@ -27,7 +28,7 @@ seed = 3
 seed = 5
 
 [run]
-replay_address = "{replay_address}"
+replay_addresses = ["{replay_address}"]
 learner_address = "127.0.0.1:0"
 grpc_message_bytes_max = 1048576
 

@@ -347,7 +347,7 @@ impl Server {
         let run = RunSection {
             service_prefix: prefix.into(),
             actors_max: 4,
-            replay_address: address.to_string(),
+            replay_addresses: vec![address.to_string()],
             seed: 11,
             ..RunSection::default()
         };
@@ -357,6 +357,7 @@ impl Server {
             run_dir: Some(run_dir),
             obs_dim: OBS_DIM as u32,
             fresh,
+            transport: proto::auth::Transport::default(),
         };
         let (stop, stopped) = tokio::sync::oneshot::channel::<()>();
         let task = tokio::spawn(replay::serve(config, listener, async move {
@@ -660,7 +661,7 @@ async fn binary_stops_on_sigterm_and_writes_its_summary() {
         .arg("--run-dir")
         .arg(&dir)
         .args(["--set", &format!("run.service_prefix={}", unique_prefix())])
-        .args(["--set", &format!("run.replay_address=\"{address}\"")])
+        .args(["--set", &format!("run.replay_addresses=[\"{address}\"]")])
         .stderr(std::process::Stdio::null())
         .spawn()
         .unwrap();

@@ -349,6 +349,7 @@ async fn serve_restores_refuses_a_corrupt_snapshot_and_fresh_starts_empty() {
         run_dir: Some(run_dir.clone()),
         obs_dim: OBS_DIM as u32,
         fresh: false,
+        transport: proto::auth::Transport::default(),
     };
     let error = replay::serve(config, listener, async {}).await.unwrap_err().to_string();
     assert!(error.contains(&newest.display().to_string()) && error.contains("--fresh"), "{error}");
