@@ -145,7 +145,7 @@ pub async fn start(
     );
     let server = tokio::spawn(
         server_builder.add_service(grpc).serve_with_incoming_shutdown(
-            tonic::transport::server::TcpIncoming::from(listener),
+            proto::grpc::incoming(listener),
             async move {
                 let _ = server_shutdown.wait_for(|stop| *stop).await;
             },

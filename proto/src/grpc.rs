@@ -4,6 +4,7 @@
 //! of waiting on silence.
 
 use std::time::Duration;
+use tonic::transport::server::TcpIncoming;
 use tonic::transport::{Endpoint, Server};
 
 /// Period of the HTTP/2 PING frames, also while no stream is open.
@@ -23,10 +24,19 @@ pub fn endpoint(url: &str, connect_timeout: Duration) -> Result<Endpoint, tonic:
         .tcp_keepalive(Some(TCP_KEEPALIVE)))
 }
 
-/// A server builder with the keepalives.
+/// The accepted sockets of a server on `listener`: TCP_NODELAY (no Nagle: a small frame after a
+/// large one is not held for the peer's delayed ACK, measured as 43-165 ms stalls in the weight
+/// broadcast) and the TCP keepalive. The server builder's own `tcp_nodelay` / `tcp_keepalive` do
+/// not reach a listener passed in.
+pub fn incoming(listener: tokio::net::TcpListener) -> TcpIncoming {
+    TcpIncoming::from(listener).with_nodelay(Some(true)).with_keepalive(Some(TCP_KEEPALIVE))
+}
+
+/// A server builder with the keepalives (serve it on [`incoming`]).
 pub fn server() -> Server {
     Server::builder()
         .http2_keepalive_interval(Some(KEEPALIVE_INTERVAL))
         .http2_keepalive_timeout(Some(KEEPALIVE_TIMEOUT))
         .tcp_keepalive(Some(TCP_KEEPALIVE))
+        .tcp_nodelay(true)
 }

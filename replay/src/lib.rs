@@ -176,7 +176,7 @@ pub async fn serve(
     let mut server_stop = stop_rx.clone();
     let mut server_builder = server_builder;
     let server = tokio::spawn(server_builder.add_service(grpc).serve_with_incoming_shutdown(
-        tonic::transport::server::TcpIncoming::from(listener),
+        proto::grpc::incoming(listener),
         async move {
             let _ = server_stop.wait_for(|stop| *stop).await;
         },

@@ -13,4 +13,5 @@ mod k8s;
 mod keepalive;
 mod local_sh;
 mod metrics;
+mod multihost;
 mod system;
