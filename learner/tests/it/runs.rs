@@ -179,7 +179,12 @@ async fn an_unreachable_replay_is_an_error_after_the_timeout() {
     let config = config(closed, &["learner.replay_timeout_s=0.3"]);
     let error = learner::run(config, run_dir.path(), false, StopHandle::new()).await.unwrap_err();
     let message = format!("{error:#}");
-    assert!(message.contains(&format!("replay at {closed}")) && message.contains("replay_timeout_s"), "{message}");
+    assert!(
+        message.contains(&format!("replay shards [\"{closed}\"]"))
+            && message.contains("replay_timeout_s")
+            && message.contains(&format!("{closed}: cannot connect")),
+        "{message}"
+    );
     assert!(!run_dir.path().join("learner-summary.json").exists());
 }
 
