@@ -125,13 +125,14 @@ pub fn spawn_subscription(
             let mut refusals = 0u64;
             let reconnects = metrics::counter!(crate::metrics::WEIGHT_STREAM_RECONNECTS_TOTAL);
             while !stop.load(Ordering::Relaxed) {
-                let result = subscribe_once(&transport, &address, actor_id, message_bytes_max, &mailbox, &stop, &mut || {
-                    streams_opened += 1;
-                    if streams_opened > 1 {
-                        reconnects.increment(1);
-                    }
-                })
-                .await;
+                let result =
+                    subscribe_once(&transport, &address, actor_id, message_bytes_max, &mailbox, &stop, &mut || {
+                        streams_opened += 1;
+                        if streams_opened > 1 {
+                            reconnects.increment(1);
+                        }
+                    })
+                    .await;
                 if stop.load(Ordering::Relaxed) {
                     break;
                 }

@@ -421,11 +421,7 @@ fn run_phases(lab: &Lab, options: &Options) -> Result<()> {
             let relays = if topology == "relay" {
                 let relays: Vec<Proc> = (0..HOSTS)
                     .map(|h| {
-                        Proc::spawn(
-                            &format!("relay{h}"),
-                            &lab.host_ns[h],
-                            &["relay", &learner_url, &relay_listen],
-                        )
+                        Proc::spawn(&format!("relay{h}"), &lab.host_ns[h], &["relay", &learner_url, &relay_listen])
                     })
                     .collect::<Result<_>>()?;
                 for relay in &relays {
@@ -548,11 +544,7 @@ mod roles {
 
     /// Serves a `LearnerService` over `weights` on `listen`, as `learner::start` does: a
     /// bound listener's `proto::grpc::incoming` (TCP_NODELAY and keepalive on every socket).
-    async fn serve(
-        listen: &str,
-        weights: watch::Receiver<Option<Weights>>,
-        message_bytes_max: usize,
-    ) -> Result<()> {
+    async fn serve(listen: &str, weights: watch::Receiver<Option<Weights>>, message_bytes_max: usize) -> Result<()> {
         let listener =
             tokio::net::TcpListener::bind(listen).await.with_context(|| format!("cannot listen on {listen}"))?;
         // The shutdown watch stays false: the process ends when its stdin closes.

@@ -120,14 +120,12 @@ pub async fn start(
     }
     .with_context(|| format!("opening {}", log_path.display()))?;
 
-    let transport = proto::auth::Transport::from_run(&config.run)
-        .map_err(|e| anyhow::anyhow!("{}: {e}", config.file))?;
+    let transport =
+        proto::auth::Transport::from_run(&config.run).map_err(|e| anyhow::anyhow!("{}: {e}", config.file))?;
     let address: SocketAddr =
         config.learner.listen_socket(&config.run).map_err(|e| anyhow::anyhow!("{}: {e}", config.file))?;
     // Refused before binding: nothing listens off loopback without a token, even briefly.
-    transport
-        .check_listen("learner.listen_address", address)
-        .map_err(|e| anyhow::anyhow!("{}: {e}", config.file))?;
+    transport.check_listen("learner.listen_address", address).map_err(|e| anyhow::anyhow!("{}: {e}", config.file))?;
     let listener =
         tokio::net::TcpListener::bind(address).await.with_context(|| format!("cannot listen on {address}"))?;
     let local_addr = listener.local_addr().context("the learner's listening address")?;
@@ -143,14 +141,12 @@ pub async fn start(
         service.into_server(message_bytes_max),
         transport.server_auth(),
     );
-    let server = tokio::spawn(
-        server_builder.add_service(grpc).serve_with_incoming_shutdown(
-            proto::grpc::incoming(listener),
-            async move {
-                let _ = server_shutdown.wait_for(|stop| *stop).await;
-            },
-        ),
-    );
+    let server = tokio::spawn(server_builder.add_service(grpc).serve_with_incoming_shutdown(
+        proto::grpc::incoming(listener),
+        async move {
+            let _ = server_shutdown.wait_for(|stop| *stop).await;
+        },
+    ));
     tracing::info!(address = %local_addr, token = transport.has_token(), tls = transport.client_tls(), "learner serving weights");
 
     let validator = validate::Validator::new(config.sim.clone(), &config.base_dir(), &config.learner, run_dir)?;

@@ -88,10 +88,10 @@ fn main() -> ExitCode {
     }
     // The transport's settings are the config's too: a missing token off loopback is exit 2.
     let transport = proto::auth::Transport::from_run(&config.run).and_then(|transport| {
-        let address = config.learner.listen_socket(&config.run).map_err(|e| proto::auth::TransportError {
-            field: e.field,
-            message: e.message,
-        })?;
+        let address = config
+            .learner
+            .listen_socket(&config.run)
+            .map_err(|e| proto::auth::TransportError { field: e.field, message: e.message })?;
         transport.check_listen("learner.listen_address", address)
     });
     if let Err(error) = transport {

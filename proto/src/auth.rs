@@ -162,9 +162,8 @@ impl Transport {
             (Some(text), true) => Some(Token::new(text.trim(), TOKEN_ENV)?),
             (None, false) => {
                 let bytes = read_file("run.auth_token_file", &run.auth_token_file)?;
-                let text = String::from_utf8(bytes).map_err(|_| {
-                    error("run.auth_token_file", format!("{} is not UTF-8 text", run.auth_token_file))
-                })?;
+                let text = String::from_utf8(bytes)
+                    .map_err(|_| error("run.auth_token_file", format!("{} is not UTF-8 text", run.auth_token_file)))?;
                 Some(Token::new(text.trim(), "run.auth_token_file")?)
             }
             (None, true) => None,
@@ -255,8 +254,8 @@ impl Transport {
     ) -> Result<Endpoint, TransportError> {
         let scheme = if self.client_tls.is_some() { "https" } else { "http" };
         let url = format!("{scheme}://{host_port}");
-        let endpoint =
-            crate::grpc::endpoint(&url, connect_timeout).map_err(|e| error("address", format!("bad address {url}: {e}")))?;
+        let endpoint = crate::grpc::endpoint(&url, connect_timeout)
+            .map_err(|e| error("address", format!("bad address {url}: {e}")))?;
         match &self.client_tls {
             None => Ok(endpoint),
             Some(tls) => endpoint

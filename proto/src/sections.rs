@@ -587,7 +587,12 @@ impl LearnerSection {
     /// Where the learner listens: `learner.listen_address`, else `run.learner_address` (then an
     /// `IP:port`).
     pub fn listen_socket(&self, run: &RunSection) -> Result<std::net::SocketAddr, SectionError> {
-        listen_address("learner.listen_address", &self.listen_address, "run.learner_address", Some(&run.learner_address))
+        listen_address(
+            "learner.listen_address",
+            &self.listen_address,
+            "run.learner_address",
+            Some(&run.learner_address),
+        )
     }
 
     /// The metrics listen address (`None` when off); call after [`validate`](Self::validate).

@@ -72,8 +72,11 @@ impl ReplayConfig {
         let replay: ReplaySection = file.section("replay")?;
         replay.validate().map_err(|e| file.invalid(e))?;
         let obs_dim = observation_dim(file)?;
-        let transport = proto::auth::Transport::from_run(&run)
-            .map_err(|e| RunFileError { file: file.file.clone(), field: e.field, message: e.message })?;
+        let transport = proto::auth::Transport::from_run(&run).map_err(|e| RunFileError {
+            file: file.file.clone(),
+            field: e.field,
+            message: e.message,
+        })?;
         Ok(Self { run, replay, run_dir, obs_dim, fresh: false, transport })
     }
 
@@ -108,8 +111,7 @@ pub async fn run(
     config: ReplayConfig,
     shutdown: impl Future<Output = ()> + Send,
 ) -> Result<ReplaySummary, ReplayError> {
-    let address: SocketAddr =
-        config.replay.listen_socket(&config.run).map_err(|e| ReplayError::Grpc(e.to_string()))?;
+    let address: SocketAddr = config.replay.listen_socket(&config.run).map_err(|e| ReplayError::Grpc(e.to_string()))?;
     // Refused before binding: nothing listens off loopback without a token, even briefly.
     config.transport.check_listen("replay.listen_address", address).map_err(|e| ReplayError::Grpc(e.to_string()))?;
     let listener =

@@ -77,7 +77,8 @@ fn status_with(learner: &str, ca: &str, token: Option<&str>) -> Result<proto::v1
     runtime.block_on(async {
         let run = proto::sections::RunSection { tls_ca_file: ca.into(), ..proto::sections::RunSection::default() };
         let transport = proto::auth::Transport::from_parts(&run, token.map(String::from)).unwrap();
-        let channel = transport.connect(learner, None, Duration::from_secs(5)).await.map_err(tonic::Status::unavailable)?;
+        let channel =
+            transport.connect(learner, None, Duration::from_secs(5)).await.map_err(tonic::Status::unavailable)?;
         let mut client = proto::v1::learner_client::LearnerClient::new(channel);
         client.status(proto::v1::StatusRequest {}).await.map(|r| r.into_inner())
     })
@@ -88,10 +89,7 @@ fn leftovers(prefix: &str) -> Vec<String> {
     let mut found = Vec::new();
     let netns = Command::new("ip").args(["netns", "list"]).output().unwrap();
     found.extend(
-        String::from_utf8_lossy(&netns.stdout)
-            .lines()
-            .filter(|l| l.starts_with(prefix))
-            .map(|l| format!("netns {l}")),
+        String::from_utf8_lossy(&netns.stdout).lines().filter(|l| l.starts_with(prefix)).map(|l| format!("netns {l}")),
     );
     let links = Command::new("ip").args(["-o", "link", "show"]).output().unwrap();
     found.extend(
@@ -107,11 +105,7 @@ fn leftovers(prefix: &str) -> Vec<String> {
 /// Processes whose command line names `needle` (the run directory).
 fn processes_naming(needle: &str) -> Vec<String> {
     let out = Command::new("pgrep").args(["-af", needle]).output().unwrap();
-    String::from_utf8_lossy(&out.stdout)
-        .lines()
-        .filter(|l| !l.contains("pgrep"))
-        .map(String::from)
-        .collect()
+    String::from_utf8_lossy(&out.stdout).lines().filter(|l| !l.contains("pgrep")).map(String::from).collect()
 }
 
 /// Removes the prefix's namespaces and links if the test fails half-way.
@@ -207,9 +201,8 @@ fn two_hosts_train_lose_a_shard_get_it_back_and_refuse_a_wrong_token() {
     assert!(Command::new("kill").args(["-KILL", &replay_pid.to_string()]).status().unwrap().success());
     // Training goes on from shard 2 while shard 1 is down.
     let during = wait_for(10, "training from shard 2 while shard 1 is down", || {
-        read(&learner_metrics, &shards).filter(|r| {
-            r.up[0] == 0.0 && r.rows[1] > before.rows[1] && r.updates > before.updates + 5.0
-        })
+        read(&learner_metrics, &shards)
+            .filter(|r| r.up[0] == 0.0 && r.rows[1] > before.rows[1] && r.updates > before.updates + 5.0)
     });
     let went_on_after = killed_at.elapsed().as_secs_f64();
     println!("shard 1 killed: training went on from shard 2 within {went_on_after:.2} s ({during:?})");
@@ -232,9 +225,7 @@ fn two_hosts_train_lose_a_shard_get_it_back_and_refuse_a_wrong_token() {
     assert_eq!(none.code(), tonic::Code::Unauthenticated, "{none}");
     let ok = status_with(&learner_grpc, &ca, Some(token.trim())).expect("the run's token is taken");
     assert!(ok.updates > 0);
-    let refused = wait_for(10, "the refusals counted", || {
-        read(&learner_metrics, &shards).filter(|r| r.refused >= 2.0)
-    });
+    let refused = wait_for(10, "the refusals counted", || read(&learner_metrics, &shards).filter(|r| r.refused >= 2.0));
     println!("explore_grpc_unauthenticated_total at the learner: {}", refused.refused);
 
     // SIGTERM: everything stops and nothing is left.

@@ -101,10 +101,8 @@ impl Shard {
         let (kill, killed) = watch::channel(false);
         let keys = Arc::new(Mutex::new(Vec::new()));
         let service = FakeShard { size, killed, keys: keys.clone() };
-        let grpc = tonic::service::interceptor::InterceptedService::new(
-            ReplayServer::new(service),
-            transport.server_auth(),
-        );
+        let grpc =
+            tonic::service::interceptor::InterceptedService::new(ReplayServer::new(service), transport.server_auth());
         let (stop, stopped) = oneshot::channel::<()>();
         let mut builder = transport.server().unwrap();
         let serve = builder.add_service(grpc).serve_with_incoming_shutdown(
@@ -140,7 +138,11 @@ fn transport(token: Option<&str>) -> Transport {
     Transport::from_parts(&RunSection::default(), token.map(String::from)).unwrap()
 }
 
-fn feed(addresses: Vec<String>, transport: Transport, timeout: Duration) -> (mpsc::Receiver<FeedEvent>, watch::Sender<bool>) {
+fn feed(
+    addresses: Vec<String>,
+    transport: Transport,
+    timeout: Duration,
+) -> (mpsc::Receiver<FeedEvent>, watch::Sender<bool>) {
     let (tx, rx) = mpsc::channel(2);
     let (stop_tx, stop_rx) = watch::channel(false);
     let config = FeedConfig {
@@ -298,10 +300,11 @@ async fn tls_with_the_runs_ca_samples_and_plain_text_does_not() {
     let made = std::process::Command::new(&script).arg(dir.path()).args(["localhost", "127.0.0.1"]).output().unwrap();
     assert!(made.status.success(), "{}", String::from_utf8_lossy(&made.stderr));
     let file = |name: &str| dir.path().join(name).display().to_string();
-    let server_side = RunSection { tls_cert_file: file("server.pem"), tls_key_file: file("server.key"), ..RunSection::default() };
+    let server_side =
+        RunSection { tls_cert_file: file("server.pem"), tls_key_file: file("server.key"), ..RunSection::default() };
     let server = Transport::from_parts(&server_side, Some(TOKEN.into())).unwrap();
     let shard = Shard::start("127.0.0.1:0".parse().unwrap(), 100, &server).await;
-    let addresses = vec![shard.address.to_string(), format!("localhost:{}", shard.address.port())];
+    let addresses = [shard.address.to_string(), format!("localhost:{}", shard.address.port())];
 
     let client_side = RunSection { tls_ca_file: file("ca.pem"), ..RunSection::default() };
     let client = Transport::from_parts(&client_side, Some(TOKEN.into())).unwrap();
