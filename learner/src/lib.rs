@@ -292,6 +292,26 @@ pub fn progress_line(previous: &Progress, current: &Progress, elapsed_s: f64, ep
     )
 }
 
+/// Whether the run in `run_dir` is finished: its `learner-summary.json` names a stop rule (not a
+/// stop signal) at the update count of its newest checkpoint. Returns that stop reason, or None
+/// (no summary, a signal's stop, or a checkpoint written after the summary).
+pub fn finished_run(run_dir: &Path) -> anyhow::Result<Option<String>> {
+    let path = run_dir.join("learner-summary.json");
+    let text = match std::fs::read_to_string(&path) {
+        Ok(text) => text,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(None),
+        Err(e) => return Err(anyhow::anyhow!("reading {}: {e}", path.display())),
+    };
+    let summary: serde_json::Value =
+        serde_json::from_str(&text).with_context(|| format!("{} is not JSON", path.display()))?;
+    let reason = summary["stop_reason"].as_str().unwrap_or_default().to_string();
+    let updates = summary["updates"].as_u64();
+    let newest = run::checkpoint::list_checkpoints(&checkpoints_dir(run_dir))?.last().map(|(updates, _)| *updates);
+    let finished =
+        !reason.is_empty() && reason != StopReason::Signal.as_str() && updates.is_some() && updates == newest;
+    Ok(finished.then_some(reason))
+}
+
 /// The run directory's checkpoint folder.
 pub fn checkpoints_dir(run_dir: &Path) -> PathBuf {
     run_dir.join("checkpoints")

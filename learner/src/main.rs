@@ -29,7 +29,8 @@ struct Cli {
     #[arg(long, conflicts_with = "resume_if_checkpoint")]
     resume: bool,
     /// Continue from the newest checkpoint when DIR/checkpoints holds one, else start fresh (for a
-    /// supervisor that restarts the learner with the same arguments, such as Kubernetes).
+    /// supervisor that restarts the learner with the same arguments, such as Kubernetes); a run
+    /// that already finished by a stop rule is not trained again: the learner waits for SIGTERM.
     #[arg(long)]
     resume_if_checkpoint: bool,
     /// Override one config field, `section.field=value` (value in TOML syntax); repeatable.
@@ -59,6 +60,28 @@ async fn watch_signals(stop: StopHandle) {
     }
     tracing::warn!("second signal: exiting without waiting");
     std::process::exit(130);
+}
+
+/// Blocks until SIGTERM or SIGINT; exit 0.
+fn wait_for_stop_signal() -> ExitCode {
+    let runtime = match tokio::runtime::Builder::new_current_thread().enable_all().build() {
+        Ok(runtime) => runtime,
+        Err(error) => {
+            eprintln!("error: starting the tokio runtime: {error}");
+            return ExitCode::FAILURE;
+        }
+    };
+    runtime.block_on(async {
+        use tokio::signal::unix::{signal, SignalKind};
+        match (signal(SignalKind::terminate()), signal(SignalKind::interrupt())) {
+            (Ok(mut terminate), Ok(mut interrupt)) => tokio::select! {
+                _ = terminate.recv() => {}
+                _ = interrupt.recv() => {}
+            },
+            (Err(error), _) | (_, Err(error)) => tracing::error!(%error, "cannot install signal handlers"),
+        }
+    });
+    ExitCode::SUCCESS
 }
 
 fn main() -> ExitCode {
@@ -97,6 +120,26 @@ fn main() -> ExitCode {
     if let Err(error) = transport {
         eprintln!("error: {}: {error}", config.file);
         return ExitCode::from(2);
+    }
+    if cli.resume_if_checkpoint {
+        // A supervisor that restarts a finished learner (a Kubernetes StatefulSet does) must not
+        // train past the run's stop rule or redo its final selection: idle until told to stop.
+        match learner::finished_run(&cli.run_dir) {
+            Ok(None) => {}
+            Ok(Some(reason)) => {
+                tracing::info!(
+                    run_dir = %cli.run_dir.display(),
+                    stop_reason = %reason,
+                    "the run is finished (learner-summary.json at the newest checkpoint): not training again; \
+                     waiting for SIGTERM (resume with --resume to train on)"
+                );
+                return wait_for_stop_signal();
+            }
+            Err(error) => {
+                eprintln!("error: --resume-if-checkpoint: {error:#}");
+                return ExitCode::FAILURE;
+            }
+        }
     }
     let resume = if cli.resume_if_checkpoint {
         // An unreadable folder is an error, not a fresh start over the run's checkpoints.

@@ -367,3 +367,55 @@ async fn the_final_selection_writes_the_pick_among_mean_best_and_rounds() {
     let act = |path: &Path| probe_actions(&config, load_agent(&config, path).policy());
     assert_eq!(act(&kept[0].1), act(&source));
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_finished_run_is_not_trained_again_by_resume_if_checkpoint() {
+    use std::io::{BufRead, BufReader};
+    let (run_dir, config, summary) = validated_run(&[]).await;
+    let dir = run_dir.path();
+    assert_eq!(learner::finished_run(dir).unwrap().as_deref(), Some("wall_time"));
+    let config_file = dir.join("run.toml");
+    std::fs::write(&config_file, &config.resolved_toml).unwrap();
+    let summary_before = std::fs::read(dir.join("learner-summary.json")).unwrap();
+    let checkpoints_before = list_checkpoints(&dir.join("checkpoints")).unwrap();
+
+    let mut child = std::process::Command::new(env!("CARGO_BIN_EXE_learner"))
+        .args(["--config", config_file.to_str().unwrap(), "--run-dir", dir.to_str().unwrap()])
+        .arg("--resume-if-checkpoint")
+        .env("RUST_LOG", "info")
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    // Logs go to stdout or stderr: read both for the line.
+    let (tx, rx) = std::sync::mpsc::channel::<String>();
+    for pipe in [
+        Box::new(child.stdout.take().unwrap()) as Box<dyn std::io::Read + Send>,
+        Box::new(child.stderr.take().unwrap()),
+    ] {
+        let tx = tx.clone();
+        std::thread::spawn(move || {
+            for line in BufReader::new(pipe).lines().map_while(Result::ok) {
+                let _ = tx.send(line);
+            }
+        });
+    }
+    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(30);
+    loop {
+        let line =
+            rx.recv_timeout(deadline.saturating_duration_since(std::time::Instant::now())).expect("the idle line");
+        if line.contains("the run is finished") {
+            assert!(line.contains("wall_time"), "{line}");
+            break;
+        }
+    }
+    // Idle: it neither trains nor rewrites anything, and stops on SIGTERM with exit 0.
+    tokio::time::sleep(std::time::Duration::from_millis(500)).await;
+    assert!(child.try_wait().unwrap().is_none(), "it waits for a signal");
+    assert!(std::process::Command::new("kill").args(["-TERM", &child.id().to_string()]).status().unwrap().success());
+    let status = child.wait().unwrap();
+    assert!(status.success(), "{status}");
+    assert_eq!(std::fs::read(dir.join("learner-summary.json")).unwrap(), summary_before);
+    assert_eq!(list_checkpoints(&dir.join("checkpoints")).unwrap(), checkpoints_before);
+    assert_eq!(checkpoints_before.last().unwrap().0, summary.updates);
+}
