@@ -280,8 +280,9 @@ pub fn progress_line(previous: &Progress, current: &Progress, elapsed_s: f64, ep
         |value: Option<f64>, scale: f64| value.map_or_else(|| "-".to_string(), |v| format!("{:.1}", v * scale));
     let steps_per_s = current.inserts_total.saturating_sub(previous.inserts_total) as f64 / elapsed_s;
     let updates_per_s = current.updates.saturating_sub(previous.updates) as f64 / elapsed_s;
+    let target = current.target_train_seconds.map_or_else(String::new, |s| format!(" | target at {s:.0} s"));
     format!(
-        "episodes {}/{} | mean return {} | mean coverage {} % | env steps/s {:.0} | updates/s {:.0} | weight v{}",
+        "episodes {}/{} | mean return {} | mean coverage {} % | env steps/s {:.0} | updates/s {:.0} | weight v{}{target}",
         current.episodes,
         episode_budget,
         or_dash(current.mean_return, 1.0),
@@ -331,6 +332,8 @@ mod tests {
             progress_line(&before, &now, 2.0, 500),
             "episodes 4/500 | mean return 1.5 | mean coverage - % | env steps/s 100 | updates/s 10 | weight v9"
         );
+        let at_target = Progress { target_train_seconds: Some(312.4), ..now };
+        assert!(progress_line(&before, &at_target, 2.0, 500).ends_with(" | weight v9 | target at 312 s"));
         let selection =
             FinalSelectionProgress { candidate: 3, candidates: 14, episodes_done: 600, episodes_total: 2800 };
         let selecting = Progress { final_selection: Some(selection), finished: true, ..now };

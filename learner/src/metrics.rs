@@ -55,6 +55,8 @@ pub const CHECKPOINTS_TOTAL: &str = "explore_learner_checkpoints_total";
 pub const ROLLBACKS_TOTAL: &str = "explore_learner_rollbacks_total";
 /// Training seconds used over the whole run, resumes included (the wall-time budget's clock).
 pub const TRAIN_SECONDS: &str = "explore_learner_train_seconds";
+/// Training seconds at the first validation round that met the target (unset until then).
+pub const TARGET_TRAIN_SECONDS: &str = "explore_learner_target_train_seconds";
 /// Prioritised replay: rows whose |TD error| went to replay (`sent`), were dropped because the
 /// sender's queue was full (`dropped`), or whose call to replay failed (`failed`).
 pub const PRIORITY_ROWS_TOTAL: &str = "explore_learner_priority_rows_total";
@@ -124,6 +126,7 @@ pub struct LearnerMetrics {
     pub(crate) checkpoints: Counter,
     pub(crate) rollbacks: Counter,
     pub(crate) train_seconds: Gauge,
+    pub(crate) target_train_seconds: Gauge,
 }
 
 impl LearnerMetrics {
@@ -168,6 +171,11 @@ impl LearnerMetrics {
             "Divergence-guard rollbacks: a non-finite loss or parameter put the agent back to its newest checkpoint."
         );
         describe_gauge!(TRAIN_SECONDS, Unit::Seconds, "Training seconds used over the whole run, resumes included.");
+        describe_gauge!(
+            TARGET_TRAIN_SECONDS,
+            Unit::Seconds,
+            "Training seconds at the first validation round that met the target (learner.target_*)."
+        );
         describe_counter!(
             PRIORITY_ROWS_TOTAL,
             "Prioritised replay: sampled rows whose |TD error| was sent to replay, dropped (queue full) or failed (call failed)."
@@ -189,6 +197,7 @@ impl LearnerMetrics {
             checkpoints: counter!(CHECKPOINTS_TOTAL),
             rollbacks: counter!(ROLLBACKS_TOTAL),
             train_seconds: gauge!(TRAIN_SECONDS),
+            target_train_seconds: gauge!(TARGET_TRAIN_SECONDS),
         }
     }
 

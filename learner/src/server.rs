@@ -30,6 +30,8 @@ pub struct Progress {
     pub mean_coverage: Option<f64>,
     /// Replay's insert count in the newest batch (env steps of all actors).
     pub inserts_total: u64,
+    /// Training seconds at the first validation round that met the target (`None`: not yet).
+    pub target_train_seconds: Option<f64>,
     /// Batches refused as malformed.
     pub malformed_batches: u64,
     /// Whether the learner has stopped.

@@ -37,6 +37,8 @@ pub enum StopReason {
     WallTime,
     /// SIGTERM or SIGINT (or a programmatic stop request).
     Signal,
+    /// A validation round met the target and `learner.stop_at_target` is on.
+    Target,
 }
 
 impl StopReason {
@@ -48,6 +50,7 @@ impl StopReason {
             StopReason::UpdatesMax => "updates_max",
             StopReason::WallTime => "wall_time",
             StopReason::Signal => "signal",
+            StopReason::Target => "target",
         }
     }
 }
@@ -75,6 +78,18 @@ pub struct LearnerSummary {
     /// (`learner.final_select_episodes` > 0), `null` without.
     #[serde(rename = "final")]
     pub final_policy: Option<FinalSummary>,
+    /// The time to target (`null` without validation).
+    pub target: Option<TargetSummary>,
+}
+
+/// The target of `learner-summary.json` and when the run first met it.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct TargetSummary {
+    /// What a validation round had to reach.
+    #[serde(flatten)]
+    pub target: crate::validate::Target,
+    /// The first round that met it (`null`: none did).
+    pub reached: Option<crate::validate::TargetReached>,
 }
 
 /// The final selection of `learner-summary.json` (every candidate's numbers are in
@@ -279,8 +294,22 @@ impl Trainer {
         // The policy scored: the round's own actor.
         let (policy, checkpoint) = (self.agent.policy(), self.checkpoint_state(None)?);
         let elapsed_s = self.train_seconds();
+        let env_steps = self.inserts_total;
         let validator = self.validator.as_mut().expect("checked");
-        let (v, best) = validator.round(&policy, elapsed_s, || Ok(checkpoint))?;
+        let (v, best, first_at_target) = validator.round(&policy, elapsed_s, env_steps, || Ok(checkpoint))?;
+        if first_at_target {
+            let target = validator.target();
+            tracing::info!(
+                train_seconds = format!("{elapsed_s:.0}"),
+                updates = policy.version(),
+                env_steps,
+                coverage = format!("{:.1} %", 100.0 * v.coverage_mean),
+                per_metre = format!("{:.2} %/m", v.per_metre()),
+                least_per_metre = target.per_metre.map(|p| format!("{p:.2} %/m")),
+                "time to target: the first validation round at the target"
+            );
+            self.metrics.target_train_seconds.set(elapsed_s);
+        }
         tracing::info!(
             updates = policy.version(),
             coverage = format!("{:.1} %", 100.0 * v.coverage_mean),
@@ -565,6 +594,7 @@ impl Trainer {
             mean_return_last_window: self.window.mean_return(),
             average: None,
             final_policy: None,
+            target: self.validator.as_ref().map(|v| TargetSummary { target: v.target(), reached: v.reached() }),
         }
     }
 
@@ -578,6 +608,7 @@ impl Trainer {
             mean_return: self.window.mean_return(),
             mean_coverage: self.window.mean_coverage(),
             inserts_total: self.inserts_total,
+            target_train_seconds: self.validator.as_ref().and_then(|v| v.reached()).map(|r| r.train_seconds),
             malformed_batches: self.malformed_batches,
             finished,
             final_selection: None,
@@ -734,8 +765,11 @@ impl Trainer {
     /// [`stop_rule`], then the wall-time limit (training seconds over the whole run).
     fn stop_reason(&self) -> Option<StopReason> {
         let limit = self.config.learner.wall_time_max_s;
+        let at_target =
+            self.config.learner.stop_at_target && self.validator.as_ref().is_some_and(|v| v.reached().is_some());
         stop_rule(&self.config.learner, self.episodes, &self.window, self.updates())
             .or_else(|| (limit > 0.0 && self.train_seconds() >= limit).then_some(StopReason::WallTime))
+            .or_else(|| at_target.then_some(StopReason::Target))
     }
 
     /// The loop: runs until a stop rule, a stop request, or a feed failure. On a stop it writes

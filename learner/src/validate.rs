@@ -9,6 +9,12 @@
 //! Score = mean coverage - share of episodes with a collision - `learner.validate_metre_cost` x
 //! mean metres driven (0 by default: coverage alone).
 //!
+//! Time to target: a round meets the target when its mean coverage reaches
+//! `learner.target_coverage`, its collision share is at most `learner.target_collision_rate`
+//! and its coverage per metre is at least that of the explorer `learner.target_per_metre_of`
+//! on the same rooms (run once at start). The first round that meets it is recorded (training
+//! seconds, updates, env steps), kept across resumes through `validation.csv`.
+//!
 //! At the end of a run the final selection (`learner.final_select_episodes`) scores its
 //! candidates on rooms of its own ([`Validator::evaluate_final`]) and picks by [`pick_final`].
 
@@ -26,24 +32,102 @@ use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
 /// The columns of `<run-dir>/validation.csv`.
-pub const HEADER: &str = "updates,elapsed_s,coverage_mean,coverage_worst,collision_rate,metres_mean,score,best";
+pub const HEADER: &str =
+    "updates,elapsed_s,coverage_mean,coverage_worst,collision_rate,metres_mean,score,best,env_steps";
+
+/// 100 x coverage / metres, percent of the room per metre (0 when nothing was driven).
+fn per_metre(coverage: f64, metres: f64) -> f64 {
+    if metres > 0.0 {
+        100.0 * coverage / metres
+    } else {
+        0.0
+    }
+}
+
+/// What a validation round must reach for the time to target.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
+pub struct Target {
+    /// Least mean coverage, fraction of the room.
+    pub coverage: f64,
+    /// Largest share of episodes with a collision.
+    pub collision_rate: f64,
+    /// Least coverage per metre, percent of the room per metre (the explorer's on the same
+    /// rooms; `None`: no such condition).
+    pub per_metre: Option<f64>,
+}
+
+impl Target {
+    /// Whether a round with these numbers meets the target.
+    pub fn met(&self, coverage_mean: f64, collision_rate: f64, metres_mean: f64) -> bool {
+        let per_metre = per_metre(coverage_mean, metres_mean);
+        coverage_mean >= self.coverage
+            && collision_rate <= self.collision_rate
+            && self.per_metre.is_none_or(|least| per_metre >= least)
+    }
+}
+
+/// The first validation round that met the target.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
+pub struct TargetReached {
+    /// The round's policy version (updates).
+    pub updates: u64,
+    /// Training seconds of the run at the round, resumes included.
+    pub train_seconds: f64,
+    /// Env steps of all actors at the round (replay's inserts; 0 in a log of before this column).
+    pub env_steps: u64,
+    /// The round's mean coverage.
+    pub coverage_mean: f64,
+    /// The round's collision share.
+    pub collision_rate: f64,
+    /// The round's coverage per metre, percent per metre.
+    pub per_metre: f64,
+}
+
+/// The first row of an earlier log that meets `target` (columns by name; rows that do not parse
+/// are skipped).
+fn first_reached(header: &str, rows: &[&str], target: &Target) -> Option<TargetReached> {
+    let columns: Vec<&str> = header.split(',').collect();
+    let at = |name: &str| columns.iter().position(|c| *c == name);
+    let (u, e, c, k, m) =
+        (at("updates")?, at("elapsed_s")?, at("coverage_mean")?, at("collision_rate")?, at("metres_mean")?);
+    let steps = at("env_steps");
+    rows.iter().find_map(|row| {
+        let cells: Vec<&str> = row.split(',').collect();
+        let f = |i: usize| cells.get(i)?.parse::<f64>().ok().filter(|x| x.is_finite());
+        let (coverage_mean, collision_rate, metres_mean) = (f(c)?, f(k)?, f(m)?);
+        target.met(coverage_mean, collision_rate, metres_mean).then(|| TargetReached {
+            updates: cells.get(u).and_then(|x| x.parse().ok()).unwrap_or(0),
+            train_seconds: f(e).unwrap_or(0.0),
+            env_steps: steps.and_then(|i| cells.get(i)?.parse().ok()).unwrap_or(0),
+            coverage_mean,
+            collision_rate,
+            per_metre: per_metre(coverage_mean, metres_mean),
+        })
+    })
+}
 
 /// Reads what an earlier run of the same run directory logged: the best score so far (so a
-/// resumed run replaces `best/` only with a better policy). A log with other columns (an older
-/// version's) is renamed to `validation-<n>.csv`, kept, and its `score` column still read; a
-/// row that does not parse (the last one, cut by a crash) is skipped.
-fn resume_log(path: &Path) -> Result<Option<f64>> {
+/// resumed run replaces `best/` only with a better policy) and the first round that met
+/// `target`. A log with other columns (an older version's) is renamed to `validation-<n>.csv`,
+/// kept, and its columns still read by name; a row that does not parse (the last one, cut by a
+/// crash) is skipped.
+fn resume_log(path: &Path, target: &Target) -> Result<(Option<f64>, Option<TargetReached>)> {
     let text = match std::fs::read_to_string(path) {
         Ok(text) => text,
-        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(None),
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok((None, None)),
         Err(e) => return Err(e).with_context(|| format!("reading {}", path.display())),
     };
     let mut lines = text.lines();
     let header = lines.next().unwrap_or("");
+    let rows: Vec<&str> = lines.collect();
     let score_column = header.split(',').position(|c| c == "score");
     let best = score_column.and_then(|k| {
-        lines.filter_map(|line| line.split(',').nth(k)?.parse::<f64>().ok()).filter(|s| s.is_finite()).reduce(f64::max)
+        rows.iter()
+            .filter_map(|line| line.split(',').nth(k)?.parse::<f64>().ok())
+            .filter(|s| s.is_finite())
+            .reduce(f64::max)
     });
+    let reached = first_reached(header, &rows, target);
     if header != HEADER {
         // Bounded: at most 1,000 names tried.
         let dir = path.parent().unwrap_or(Path::new("."));
@@ -55,7 +139,7 @@ fn resume_log(path: &Path) -> Result<Option<f64>> {
             .with_context(|| format!("{} has other columns; renaming it to {}", path.display(), keep.display()))?;
         tracing::warn!(old = %keep.display(), "validation.csv had other columns: kept under a new name, a new log started");
     }
-    Ok(best)
+    Ok((best, reached))
 }
 
 /// One validation round's numbers.
@@ -77,11 +161,7 @@ impl Validation {
     /// Coverage per metre driven as `eval` reports it: 100 x mean coverage / mean metres, % of
     /// the room per metre (0 when nothing was driven).
     pub fn per_metre(&self) -> f64 {
-        if self.metres_mean > 0.0 {
-            100.0 * self.coverage_mean / self.metres_mean
-        } else {
-            0.0
-        }
+        per_metre(self.coverage_mean, self.metres_mean)
     }
 }
 
@@ -104,6 +184,34 @@ pub fn pick_final(candidates: &[Validation], coverage_slack: f64) -> Option<(Vec
     Some((eligible, chosen.expect("the safest candidate with the most coverage is eligible")))
 }
 
+/// The coverage per metre (percent per metre) of explorer `name` on the validation rooms.
+fn explorer_per_metre(sim: &SimConfig, source: &MapSource, seeds: &[u64], name: &str) -> Result<f64> {
+    let results: Vec<Result<(f64, f64)>> = seeds
+        .par_iter()
+        .map(|&seed| {
+            let mut env = Env::new(sim, source.clone())?;
+            let mut explorer = sim::explore::by_name(name, &env).with_context(|| {
+                format!("learner.target_per_metre_of: no explorer \"{name}\" (one of {:?})", sim::explore::EXPLORERS)
+            })?;
+            let stats = sim::explore::run_episode(&mut env, seed, &Start::Random, explorer.as_mut())?;
+            Ok((stats.coverage, stats.distance_m))
+        })
+        .collect();
+    let results: Vec<(f64, f64)> = results.into_iter().collect::<Result<_>>()?;
+    let n = results.len() as f64;
+    let coverage = results.iter().map(|r| r.0).sum::<f64>() / n;
+    let metres = results.iter().map(|r| r.1).sum::<f64>() / n;
+    let per_metre = per_metre(coverage, metres);
+    tracing::info!(
+        explorer = name,
+        coverage = format!("{:.1} %", 100.0 * coverage),
+        metres = format!("{metres:.0}"),
+        per_metre = format!("{per_metre:.2} %/m"),
+        "the target's coverage per metre, on the validation rooms"
+    );
+    Ok(per_metre)
+}
+
 /// Runs validation rounds on schedule and keeps the best policy.
 pub struct Validator {
     sim: SimConfig,
@@ -118,6 +226,8 @@ pub struct Validator {
     dir: PathBuf,
     rounds_dir: PathBuf,
     log: std::fs::File,
+    target: Target,
+    reached: Option<TargetReached>,
 }
 
 impl Validator {
@@ -128,12 +238,19 @@ impl Validator {
             return Ok(None);
         }
         let source = sim::load_map_source(&sim, &sim.world.map, base_dir).context("validation map")?;
-        let seeds = (0..episodes as u64).map(seed::validation_seed).collect();
+        let seeds: Vec<u64> = (0..episodes as u64).map(seed::validation_seed).collect();
         // The final selection's rooms: indices far above any round's (at most 10,000).
         let first = seed::FINAL_SELECTION_SEED_INDEX;
         let final_seeds = (first..first + learner.final_select_episodes as u64).map(seed::validation_seed).collect();
+        let per_metre = if learner.target_per_metre_of.is_empty() {
+            None
+        } else {
+            Some(explorer_per_metre(&sim, &source, &seeds, &learner.target_per_metre_of)?)
+        };
+        let target =
+            Target { coverage: learner.target_coverage, collision_rate: learner.target_collision_rate, per_metre };
         let path = run_dir.join("validation.csv");
-        let best = resume_log(&path)?;
+        let (best, reached) = resume_log(&path, &target)?;
         let new = !path.exists();
         let mut log = std::fs::OpenOptions::new()
             .create(true)
@@ -156,7 +273,19 @@ impl Validator {
             dir: run_dir.join("best"),
             rounds_dir: run_dir.join("rounds"),
             log,
+            target,
+            reached,
         }))
+    }
+
+    /// The target a round must meet.
+    pub fn target(&self) -> Target {
+        self.target
+    }
+
+    /// The first round that met the target (this run's or, resumed, an earlier one's).
+    pub fn reached(&self) -> Option<TargetReached> {
+        self.reached
     }
 
     /// The best round's score so far (this run's and, resumed, the earlier ones' in the log).
@@ -205,16 +334,30 @@ impl Validator {
         })
     }
 
-    /// A round: evaluates `policy`, logs it, and writes `checkpoint()` to `best/` when it is the
-    /// best so far. Returns the numbers and whether it was the best.
+    /// A round at `elapsed_s` training seconds and `env_steps`: evaluates `policy`, logs it, and
+    /// writes `checkpoint()` to `best/` when it is the best so far. Returns the numbers, whether
+    /// it was the best, and whether it is the first to meet the target.
     pub fn round(
         &mut self,
         policy: &Policy,
         elapsed_s: f64,
+        env_steps: u64,
         checkpoint: impl FnOnce() -> Result<LearnerCheckpoint>,
-    ) -> Result<(Validation, bool)> {
+    ) -> Result<(Validation, bool, bool)> {
         self.last = Instant::now();
         let v = self.evaluate(policy)?;
+        let first_at_target =
+            self.reached.is_none() && self.target.met(v.coverage_mean, v.collision_rate, v.metres_mean);
+        if first_at_target {
+            self.reached = Some(TargetReached {
+                updates: policy.version(),
+                train_seconds: elapsed_s,
+                env_steps,
+                coverage_mean: v.coverage_mean,
+                collision_rate: v.collision_rate,
+                per_metre: v.per_metre(),
+            });
+        }
         let best = self.best.is_none_or(|b| v.score > b);
         if best || self.rounds_kept > 0 {
             let checkpoint = checkpoint()?;
@@ -228,7 +371,7 @@ impl Validator {
         }
         writeln!(
             self.log,
-            "{},{:.1},{:.5},{:.5},{:.4},{:.2},{:.5},{}", // HEADER's columns
+            "{},{:.1},{:.5},{:.5},{:.4},{:.2},{:.5},{},{}", // HEADER's columns
             policy.version(),
             elapsed_s,
             v.coverage_mean,
@@ -236,10 +379,11 @@ impl Validator {
             v.collision_rate,
             v.metres_mean,
             v.score,
-            best as u8
+            best as u8,
+            env_steps
         )?;
         self.log.flush()?;
-        Ok((v, best))
+        Ok((v, best, first_at_target))
     }
 }
 
@@ -274,23 +418,43 @@ mod tests {
     fn a_resumed_log_keeps_the_best_score_and_an_old_format_is_kept_aside() {
         let dir = tempfile::tempdir().unwrap();
         let path = dir.path().join("validation.csv");
-        assert_eq!(resume_log(&path).unwrap(), None, "no earlier log");
+        let target = Target { coverage: 0.93, collision_rate: 0.0, per_metre: Some(1.5) };
+        assert_eq!(resume_log(&path, &target).unwrap(), (None, None), "no earlier log");
 
-        // The current format, its last row cut by a crash: the best score, the file untouched.
-        let text =
-            format!("{HEADER}\n10,30.0,0.9,0.8,0.0,60.0,0.88,1\n20,60.0,0.95,0.9,0.0,61.0,0.94,1\n30,90.0,0.7,0.");
+        // The current format, its last row cut by a crash: the best score, the first row at the
+        // target (0.95 / 61 m = 1.56 %/m), the file untouched.
+        let text = format!(
+            "{HEADER}\n10,30.0,0.9,0.8,0.0,60.0,0.88,1,500\n20,60.0,0.95,0.9,0.0,61.0,0.94,1,900\n30,90.0,0.7,0."
+        );
         std::fs::write(&path, &text).unwrap();
-        assert_eq!(resume_log(&path).unwrap(), Some(0.94));
+        let (best, reached) = resume_log(&path, &target).unwrap();
+        assert_eq!(best, Some(0.94));
+        let reached = reached.expect("row 2 meets the target");
+        assert_eq!((reached.updates, reached.train_seconds, reached.env_steps), (20, 60.0, 900));
         assert_eq!(std::fs::read_to_string(&path).unwrap(), text);
+        // Driving more than the explorer's per-metre allows: not at the target.
+        let stricter = Target { per_metre: Some(1.6), ..target };
+        assert_eq!(resume_log(&path, &stricter).unwrap().1, None);
 
         // An older 7-column log: kept as validation-1.csv (then -2), its score column still read.
         let old =
             "updates,elapsed_s,coverage_mean,coverage_worst,collision_rate,score,best\n10,30.0,0.9,0.8,0.0,0.9,1\n";
         for n in 1..=2 {
             std::fs::write(&path, old).unwrap();
-            assert_eq!(resume_log(&path).unwrap(), Some(0.9));
+            assert_eq!(resume_log(&path, &target).unwrap(), (Some(0.9), None));
             assert!(!path.exists());
             assert_eq!(std::fs::read_to_string(dir.path().join(format!("validation-{n}.csv"))).unwrap(), old);
         }
+    }
+
+    #[test]
+    fn the_target_needs_coverage_no_collision_and_the_explorers_per_metre() {
+        let target = Target { coverage: 0.95, collision_rate: 0.0, per_metre: Some(1.6) };
+        assert!(target.met(0.96, 0.0, 59.0)); // 1.63 %/m
+        assert!(!target.met(0.94, 0.0, 50.0), "coverage");
+        assert!(!target.met(0.96, 0.02, 59.0), "a collision");
+        assert!(!target.met(0.96, 0.0, 61.0), "1.57 %/m is below the explorer's");
+        assert!(!target.met(0.96, 0.0, 0.0), "nothing driven is 0 %/m");
+        assert!(Target { per_metre: None, ..target }.met(0.96, 0.0, 100.0));
     }
 }

@@ -470,6 +470,17 @@ pub struct LearnerSection {
     /// How much mean coverage (0..1) a candidate of the final selection may give up against the
     /// best candidate's and still be picked for driving less.
     pub final_select_coverage_slack: f64,
+    /// Time to target: a validation round meets the target with at least this mean coverage,
+    /// fraction of the room (the README table's held-out rooms ask 0.90, its built-in ones more).
+    pub target_coverage: f64,
+    /// ... at most this share of episodes with a collision, fraction.
+    pub target_collision_rate: f64,
+    /// ... and at least this classical explorer's coverage per metre on the same validation rooms
+    /// (run once at the learner's start); empty = no per-metre condition.
+    pub target_per_metre_of: String,
+    /// Stop training at the first validation round that meets the target (stop reason
+    /// `target`); off: the time to target is only recorded.
+    pub stop_at_target: bool,
     /// Period of the one-line progress log, seconds.
     pub progress_period_s: f64,
     /// Longest time without a minibatch from any replay shard (none reachable, or all silent)
@@ -504,6 +515,10 @@ impl Default for LearnerSection {
             final_average_margin: 0.05,
             final_select_episodes: 0,
             final_select_coverage_slack: 0.015,
+            target_coverage: 0.95,
+            target_collision_rate: 0.0,
+            target_per_metre_of: "frontier-nearest".into(),
+            stop_at_target: false,
             progress_period_s: 5.0,
             replay_timeout_s: 120.0,
             listen_address: String::new(),
@@ -546,6 +561,11 @@ impl LearnerSection {
         range_f64("learner.final_average_margin", self.final_average_margin, -10.0, 10.0)?;
         range_u64("learner.final_select_episodes", self.final_select_episodes as u64, 0, 10_000)?;
         range_f64("learner.final_select_coverage_slack", self.final_select_coverage_slack, 0.0, 1.0)?;
+        range_f64("learner.target_coverage", self.target_coverage, 0.0, 1.0)?;
+        range_f64("learner.target_collision_rate", self.target_collision_rate, 0.0, 1.0)?;
+        check("learner.stop_at_target", !self.stop_at_target || self.validate_episodes > 0, || {
+            "needs learner.validate_episodes > 0 (the target is met by a validation round)".into()
+        })?;
         if !(self.wall_time_max_s.is_finite() && (0.0..=1.0e7).contains(&self.wall_time_max_s)) {
             return Err(SectionError {
                 field: "learner.wall_time_max_s".into(),

@@ -419,3 +419,46 @@ async fn a_finished_run_is_not_trained_again_by_resume_if_checkpoint() {
     assert_eq!(list_checkpoints(&dir.join("checkpoints")).unwrap(), checkpoints_before);
     assert_eq!(checkpoints_before.last().unwrap().0, summary.updates);
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_time_to_target_is_recorded_and_can_stop_the_run() {
+    let run_dir = tempfile::tempdir().unwrap();
+    let (replay, controls) = fake_replay::start(4).await;
+    controls.gate.send_replace(true);
+    // A target every round meets (any coverage, collisions allowed, and the nearest-frontier
+    // explorer's per-metre... which a barely trained policy may miss: no per-metre condition).
+    let config = config(
+        replay,
+        &[
+            "learner.wall_time_max_s=60",
+            "learner.validate_episodes=2",
+            "learner.validate_every_s=1.0",
+            "episode.max_steps=20",
+            "learner.target_coverage=0.0",
+            "learner.target_collision_rate=1.0",
+            "learner.target_per_metre_of=\"\"",
+            "learner.stop_at_target=true",
+        ],
+    );
+    let started = std::time::Instant::now();
+    let summary = learner::run(config, run_dir.path(), false, StopHandle::new()).await.unwrap();
+    assert_eq!(summary.stop_reason, StopReason::Target);
+    assert!(started.elapsed().as_secs_f64() < 30.0, "stopped at the first round, not at the wall time");
+    let json = read_summary(run_dir.path());
+    assert_eq!(json["stop_reason"], "target");
+    let reached = &json["target"]["reached"];
+    assert!(reached["updates"].as_u64().unwrap() > 0, "{json}");
+    assert!(reached["train_seconds"].as_f64().unwrap() > 0.5, "{json}");
+    assert!(reached["env_steps"].as_u64().unwrap() >= 1000, "replay's inserts at the round: {json}");
+    assert!(json["target"]["per_metre"].is_null(), "{json}");
+    let log = std::fs::read_to_string(run_dir.path().join("validation.csv")).unwrap();
+    assert!(log.starts_with(learner::validate::HEADER) && log.lines().count() >= 2, "{log}");
+
+    // With the explorer's per-metre condition its figure is in the summary.
+    let (dir, _, summary) = validated_run(&["learner.target_per_metre_of=\"frontier-nearest\""]).await;
+    let json = read_summary(dir.path());
+    let least = json["target"]["per_metre"].as_f64().expect("the explorer's coverage per metre");
+    assert!(least > 0.0, "{json}");
+    assert_eq!(json["target"]["coverage"], 0.95);
+    assert_eq!(summary.target.as_ref().unwrap().target.per_metre, Some(least));
+}
