@@ -136,19 +136,6 @@ pub async fn start(
     let message_bytes_max = config.run.grpc_message_bytes_max as usize;
     let service = LearnerService::new(weights_rx, shutdown_rx.clone(), progress.clone());
     let mut server_shutdown = shutdown_rx.clone();
-    let mut server_builder = transport.server().map_err(|e| anyhow::anyhow!("{}: {e}", config.file))?;
-    let grpc = tonic::service::interceptor::InterceptedService::new(
-        service.into_server(message_bytes_max),
-        transport.server_auth(),
-    );
-    let server = tokio::spawn(server_builder.add_service(grpc).serve_with_incoming_shutdown(
-        proto::grpc::incoming(listener),
-        async move {
-            let _ = server_shutdown.wait_for(|stop| *stop).await;
-        },
-    ));
-    tracing::info!(address = %local_addr, token = transport.has_token(), tls = transport.client_tls(), "learner serving weights");
-
     let validator = validate::Validator::new(config.sim.clone(), &config.base_dir(), &config.learner, run_dir)?;
     let priorities = if config.replay.priority_exponent > 0.0 {
         Some(priorities::spawn(transport.clone(), message_bytes_max, stop.subscribe()))
@@ -165,6 +152,23 @@ pub async fn start(
         // Actors get the resumed weights at once.
         trainer.publish()?;
     }
+    // Status answers with the run's state from the first call.
+    trainer.report(false);
+
+    // Served once the trainer is ready (the validator's start-up included): a client's first
+    // Status and weights are the run's.
+    let mut server_builder = transport.server().map_err(|e| anyhow::anyhow!("{}: {e}", config.file))?;
+    let grpc = tonic::service::interceptor::InterceptedService::new(
+        service.into_server(message_bytes_max),
+        transport.server_auth(),
+    );
+    let server = tokio::spawn(server_builder.add_service(grpc).serve_with_incoming_shutdown(
+        proto::grpc::incoming(listener),
+        async move {
+            let _ = server_shutdown.wait_for(|stop| *stop).await;
+        },
+    ));
+    tracing::info!(address = %local_addr, token = transport.has_token(), tls = transport.client_tls(), "learner serving weights");
 
     // Bound: replay.prefetch_max batches wait for the update thread (replay produces as many
     // ahead of the reader).

@@ -598,7 +598,8 @@ impl Trainer {
         }
     }
 
-    fn report(&self, finished: bool) {
+    /// Publishes the progress (Status, the progress line) and the training-seconds gauge.
+    pub(crate) fn report(&self, finished: bool) {
         self.metrics.train_seconds.set(self.train_seconds());
         let mut progress = self.progress.lock().unwrap_or_else(|poisoned| poisoned.into_inner());
         *progress = Progress {

@@ -217,8 +217,11 @@ async fn the_wall_time_stops_a_run_and_validation_keeps_the_best_policy() {
     let log = std::fs::read_to_string(run_dir.path().join("validation.csv")).unwrap();
     let rows: Vec<&str> = log.lines().skip(1).collect();
     assert!(rows.len() >= 2, "{log}");
-    assert!(rows[0].ends_with(",1"), "the first round is the best so far: {log}");
-    assert!(log.starts_with("updates,elapsed_s,coverage_mean,coverage_worst,collision_rate,metres_mean,score,best\n"));
+    let is_best = |row: &str| row.split(',').nth(7) == Some("1");
+    assert!(is_best(rows[0]), "the first round is the best so far: {log}");
+    assert!(log.starts_with(
+        "updates,elapsed_s,coverage_mean,coverage_worst,collision_rate,metres_mean,score,best,env_steps\n"
+    ));
     for row in &rows {
         // score = coverage - collisions - 0.01 x metres (the CSV's rounding aside).
         let f: Vec<f64> = row.split(',').map(|v| v.parse().unwrap()).collect();
@@ -229,7 +232,7 @@ async fn the_wall_time_stops_a_run_and_validation_keeps_the_best_policy() {
     let best = list_checkpoints(&run_dir.path().join("best")).unwrap();
     assert_eq!(best.len(), 1);
     let best_updates: Vec<u64> =
-        rows.iter().filter(|r| r.ends_with(",1")).map(|r| r.split(',').next().unwrap().parse().unwrap()).collect();
+        rows.iter().filter(|r| is_best(r)).map(|r| r.split(',').next().unwrap().parse().unwrap()).collect();
     assert_eq!(best[0].0, *best_updates.last().unwrap());
     load_agent(&config, &best[0].1);
     // rounds/ holds the newest 2 rounds' policies, whichever was best.
