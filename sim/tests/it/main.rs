@@ -5,6 +5,7 @@ mod config;
 mod episode;
 mod explore;
 mod geometry;
+mod golden;
 mod maps;
 mod modules;
 mod occupancy;
