@@ -70,6 +70,7 @@ impl Planner {
     pub fn nearest_frontier_sticky(&self, current: Option<usize>, margin_m: f64) -> Option<usize> {
         // The frontier with the least distance, the lowest index among equals; only finished
         // cells can be it (a cell a search stopped short of is farther than the margin).
+        debug_assert!(!self.open, "the sticky choice reads a whole search_near or search");
         let mut nearest: Option<usize> = None;
         for &c in &self.visited {
             let c = c as usize;
@@ -108,6 +109,7 @@ impl Planner {
     /// start, the lowest index of equals) and its cell count. Bounded: every reached frontier
     /// cell is marked once. No heap allocation once the scratch has grown.
     fn for_each_cluster(&mut self, mut visit: impl FnMut(&Self, &ClusterScratch, usize, u32)) {
+        self.finish_search();
         let mut g = std::mem::take(&mut self.scratch);
         if g.mark.len() != self.len() {
             g.mark = vec![0; self.len()];

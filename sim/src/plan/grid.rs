@@ -116,8 +116,11 @@ impl Planner {
     /// passage the robot turned out not to fit through.
     pub fn close_path_ahead(&mut self, path: &[usize], metres: f64) {
         let Some(&first) = path.first() else { return };
+        // The distances a full search gives, also after one that stopped early.
+        self.settle(first);
         let d0 = self.dist[first];
         for &c in path.iter().skip(1) {
+            self.settle(c);
             if (self.dist[c].saturating_sub(d0)) as f64 / ORTHOGONAL as f64 * self.cell_m > metres {
                 break;
             }

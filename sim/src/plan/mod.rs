@@ -101,6 +101,8 @@ pub struct Planner {
     closed: Vec<bool>,
     /// Per search: `passable` of every cell (traversable, or the start's escape area).
     passable: Vec<bool>,
+    /// Whether a cell is off the grid's edge (all 8 neighbours on the grid).
+    inner: Vec<bool>,
     /// Per update: whether a row-neighbour (or the cell) is occupied or off the grid.
     row_blocked: Vec<bool>,
     /// Coarse column of every fine column.
@@ -115,6 +117,13 @@ pub struct Planner {
     visited: Vec<u32>,
     buckets: [Vec<u32>; BUCKETS],
     start: usize,
+    /// The search's next distance to finish (every cell nearer has its final distance) and
+    /// the bucket entries left.
+    level: u32,
+    pending: usize,
+    /// Whether the last search stopped before the end and goes on when a read needs more
+    /// ([`Planner::settle`]).
+    open: bool,
     /// Scratch of the cluster walk and the gain choice, kept so a warm step allocates nothing.
     scratch: ClusterScratch,
 }
@@ -141,6 +150,12 @@ impl Planner {
             blacklisted: vec![false; n],
             closed: vec![false; n],
             passable: vec![false; n],
+            inner: (0..n)
+                .map(|c| {
+                    (1..width.saturating_sub(1)).contains(&(c % width))
+                        && (1..height.saturating_sub(1)).contains(&(c / width))
+                })
+                .collect(),
             row_blocked: vec![false; n],
             coarse_column: (0..truth.width()).map(|fx| (fx / factor) as u32).collect(),
             dirty: vec![false; n],
@@ -150,6 +165,9 @@ impl Planner {
             visited: Vec::with_capacity(n),
             buckets: Default::default(),
             start: 0,
+            level: 0,
+            pending: 0,
+            open: false,
             scratch: ClusterScratch::default(),
         }
     }

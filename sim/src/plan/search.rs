@@ -15,10 +15,14 @@ enum Until {
     NearFrontier { keep: Option<usize>, margin: u32 },
 }
 
+/// The 8 moves as (dx, dy), in the order every search tries them (which decides the parent
+/// among equally short ones).
+const MOVES: [(i64, i64); 8] = [(1, 0), (-1, 0), (0, 1), (0, -1), (1, 1), (1, -1), (-1, 1), (-1, -1)];
+
 impl Planner {
     /// Geodesic search from `from` over passable cells. With `nearest_frontier`, stops at the
     /// first frontier reached and returns it; otherwise searches everything and returns `None`.
-    /// Afterwards [`Planner::distance`] and [`Planner::path_to`] describe the searched region.
+    /// Afterwards [`Planner::distance_m`] and [`Planner::path_to`] describe the searched region.
     pub fn search(&mut self, from: &Point2<f64>, nearest_frontier: bool) -> Option<usize> {
         self.dial(from, if nearest_frontier { Until::FirstFrontier } else { Until::All })
     }
@@ -35,8 +39,26 @@ impl Planner {
         self.dial(from, Until::NearFrontier { keep, margin });
     }
 
-    /// Dial's algorithm from `from` until `until`.
-    fn dial(&mut self, from: &Point2<f64>, until: Until) -> Option<usize> {
+    /// The first part of a full [`Planner::search`]: it stops once `cell` has its final
+    /// distance (searching everything when `cell` is unreachable), and goes on where a later
+    /// read needs more ([`Planner::settle`]): every distance, parent and path read afterwards
+    /// is the full search's. The gain choice's kept goal needs no more.
+    pub fn search_to(&mut self, from: &Point2<f64>, cell: usize) {
+        if self.begin(from).is_none() {
+            return;
+        }
+        while self.pending > 0 && self.dist[cell] >= self.level {
+            self.expand_level(|_, _| false);
+        }
+        self.open = self.pending > 0;
+    }
+
+    /// Resets the search state and seeds it at `from`'s cell (`None` outside the grid, with
+    /// nothing reached).
+    pub(super) fn begin(&mut self, from: &Point2<f64>) -> Option<usize> {
+        self.open = false;
+        self.level = 0;
+        self.pending = 0;
         self.dist.fill(UNREACHED);
         self.visited.clear();
         for b in &mut self.buckets {
@@ -57,49 +79,30 @@ impl Planner {
         self.dist[start] = 0;
         self.parent[start] = start as u32;
         self.buckets[0].push(start as u32);
-        // The 8 moves as (dx, dy), in the order they are tried.
-        const MOVES: [(i64, i64); 8] = [(1, 0), (-1, 0), (0, 1), (0, -1), (1, 1), (1, -1), (-1, 1), (-1, -1)];
-        let mut pending = 1usize;
-        let mut d = 0u32;
+        self.pending = 1;
+        Some(start)
+    }
+
+    /// Dial's algorithm from `from` until `until`.
+    fn dial(&mut self, from: &Point2<f64>, until: Until) -> Option<usize> {
+        self.begin(from)?;
         // The distance of the first frontier reached (Until::NearFrontier).
         let mut frontier_d: Option<u32> = None;
         // Every cell enters a bucket at most 8 times (once per neighbour): bounded.
-        while pending > 0 {
-            let slot = d as usize % BUCKETS;
-            while let Some(c) = self.buckets[slot].pop() {
-                pending -= 1;
-                let c = c as usize;
-                if self.dist[c] != d {
-                    continue;
-                }
-                self.visited.push(c as u32);
-                match until {
-                    Until::FirstFrontier if self.is_frontier(c) => return Some(c),
-                    Until::NearFrontier { .. } if frontier_d.is_none() && self.is_frontier(c) => frontier_d = Some(d),
-                    _ => {}
-                }
-                let (x, y) = ((c % self.width) as i64, (c / self.width) as i64);
-                let interior = x > 0 && y > 0 && x + 1 < w && y + 1 < h;
-                for (dx, dy) in MOVES {
-                    let (nx, ny) = (x + dx, y + dy);
-                    if !interior && (nx < 0 || ny < 0 || nx >= w || ny >= h) {
-                        continue;
+        while self.pending > 0 {
+            let d = self.level;
+            let found = self.expand_level(|p, c| match until {
+                Until::All => false,
+                Until::FirstFrontier => p.is_frontier(c),
+                Until::NearFrontier { .. } => {
+                    if frontier_d.is_none() && p.is_frontier(c) {
+                        frontier_d = Some(d);
                     }
-                    let n = (ny * w + nx) as usize;
-                    let diagonal = dx != 0 && dy != 0;
-                    if !self.passable[n]
-                        || (diagonal && !(self.passable[(y * w + nx) as usize] && self.passable[(ny * w + x) as usize]))
-                    {
-                        continue;
-                    }
-                    let nd = d + if diagonal { DIAGONAL } else { ORTHOGONAL };
-                    if nd < self.dist[n] {
-                        self.dist[n] = nd;
-                        self.parent[n] = c as u32;
-                        self.buckets[nd as usize % BUCKETS].push(n as u32);
-                        pending += 1;
-                    }
+                    false
                 }
+            });
+            if found.is_some() {
+                return found;
             }
             // Every cell at distance d or less now has its final distance (pushes during level
             // d are at d + 5 or more), and no other cell has one that low.
@@ -108,13 +111,134 @@ impl Planner {
                     break;
                 }
             }
-            d += 1;
         }
         None
     }
 
+    /// Pops every cell of distance `self.level` (those with a shorter one since are stale),
+    /// records it in `visited`, calls `on_pop(self, cell)` and relaxes its moves; then moves on
+    /// to the next level. Returns the cell at which `on_pop` said stop (the level left
+    /// unfinished), else `None`.
+    #[inline(always)]
+    pub(super) fn expand_level(&mut self, mut on_pop: impl FnMut(&mut Self, usize) -> bool) -> Option<usize> {
+        let d = self.level;
+        let slot = d as usize % BUCKETS;
+        // Pushes go to other slots (every move costs 1 to BUCKETS - 1), so the bucket can be
+        // taken out while it is worked off.
+        let mut bucket = std::mem::take(&mut self.buckets[slot]);
+        while let Some(c) = bucket.pop() {
+            self.pending -= 1;
+            let c = c as usize;
+            if self.dist[c] != d {
+                continue;
+            }
+            self.visited.push(c as u32);
+            if on_pop(self, c) {
+                self.buckets[slot] = bucket;
+                return Some(c);
+            }
+            self.relax(c, d);
+        }
+        self.buckets[slot] = bucket;
+        self.level += 1;
+        None
+    }
+
+    /// Offers `c`'s 8 moves from distance `d`, in [`MOVES`] order: a move needs a passable
+    /// target, a diagonal one both cells beside it passable too.
+    #[inline(always)]
+    fn relax(&mut self, c: usize, d: u32) {
+        let w = self.width;
+        if self.inner[c] {
+            let p = &self.passable;
+            let (east, west, south, north) = (p[c + 1], p[c - 1], p[c + w], p[c - w]);
+            let ne = east && south && p[c + w + 1];
+            let se = east && north && p[c + 1 - w];
+            let nw = west && south && p[c + w - 1];
+            let sw = west && north && p[c - w - 1];
+            let (o, g) = (d + ORTHOGONAL, d + DIAGONAL);
+            if east {
+                self.offer(c, c + 1, o);
+            }
+            if west {
+                self.offer(c, c - 1, o);
+            }
+            if south {
+                self.offer(c, c + w, o);
+            }
+            if north {
+                self.offer(c, c - w, o);
+            }
+            if ne {
+                self.offer(c, c + w + 1, g);
+            }
+            if se {
+                self.offer(c, c + 1 - w, g);
+            }
+            if nw {
+                self.offer(c, c + w - 1, g);
+            }
+            if sw {
+                self.offer(c, c - w - 1, g);
+            }
+            return;
+        }
+        // On the grid's edge (only the start's escape area can be): with bounds checks.
+        let (w, h) = (self.width as i64, self.height as i64);
+        let (x, y) = ((c % self.width) as i64, (c / self.width) as i64);
+        for (dx, dy) in MOVES {
+            let (nx, ny) = (x + dx, y + dy);
+            if nx < 0 || ny < 0 || nx >= w || ny >= h {
+                continue;
+            }
+            let n = (ny * w + nx) as usize;
+            let diagonal = dx != 0 && dy != 0;
+            if !self.passable[n]
+                || (diagonal && !(self.passable[(y * w + nx) as usize] && self.passable[(ny * w + x) as usize]))
+            {
+                continue;
+            }
+            self.offer(c, n, d + if diagonal { DIAGONAL } else { ORTHOGONAL });
+        }
+    }
+
+    /// Lowers `n`'s distance to `nd` through `c` if that is shorter.
+    #[inline(always)]
+    fn offer(&mut self, c: usize, n: usize, nd: u32) {
+        if nd < self.dist[n] {
+            self.dist[n] = nd;
+            self.parent[n] = c as u32;
+            self.buckets[nd as usize % BUCKETS].push(n as u32);
+            self.pending += 1;
+        }
+    }
+
+    /// Whether `cell`'s distance (or its being unreached) is the full search's: always, unless
+    /// the last search stopped early and can go on ([`Planner::search_to`], the gain choice).
+    pub fn is_settled(&self, cell: usize) -> bool {
+        !self.open || self.dist[cell] < self.level
+    }
+
+    /// Goes on with a search that stopped early until `cell`'s distance is the full search's
+    /// (bounded: each round finishes one more distance; the search ends when nothing is left).
+    pub fn settle(&mut self, cell: usize) {
+        while self.open && self.dist[cell] >= self.level {
+            self.expand_level(|_, _| false);
+            self.open = self.pending > 0;
+        }
+    }
+
+    /// Finishes a search that stopped early: afterwards everything reads as after a full one.
+    pub fn finish_search(&mut self) {
+        while self.open {
+            self.expand_level(|_, _| false);
+            self.open = self.pending > 0;
+        }
+    }
+
     /// Path length from the last search's start to `cell`, metres (`None` if unreached).
     pub fn distance_m(&self, cell: usize) -> Option<f64> {
+        debug_assert!(self.is_settled(cell), "distance of cell {cell} read before the search settled it");
         let d = self.dist[cell];
         (d != UNREACHED).then(|| d as f64 / ORTHOGONAL as f64 * self.cell_m)
     }
@@ -122,6 +246,7 @@ impl Planner {
     /// Cells from the last search's start to `goal` (start first), empty if unreached.
     pub fn path_to(&self, goal: usize, out: &mut Vec<usize>) {
         out.clear();
+        debug_assert!(self.is_settled(goal), "path to cell {goal} read before the search settled it");
         if self.dist[goal] == UNREACHED {
             return;
         }
