@@ -463,11 +463,17 @@ impl Env {
             // The gain choice's goal, kept for `frontier_gain_every_steps` while a frontier.
             let keep =
                 f.goal.filter(|&g| gain && f.since_choice < o.frontier_gain_every_steps && f.planner.is_frontier(g));
-            if gain && keep.is_none() {
-                f.planner.search(&at, false);
-            } else {
-                // As far as the sticky choice and the previous goal's distance need.
-                f.planner.search_near(&at, f.goal, crate::plan::STICKY_MARGIN_M);
+            let range_m = self.layout.max_range_m();
+            let offset_m = o.frontier_gain_offset_m;
+            // A full search's choice (and the previous goal's distance), searching as far as
+            // they need: the gain choice; the kept goal's distance and path; the sticky choice.
+            let mut chosen = None;
+            match keep {
+                None if gain => {
+                    chosen = Some(f.planner.gain_choice(&at, f.goal, range_m, crate::plan::GAIN_RAYS, offset_m));
+                }
+                Some(k) => f.planner.search_to(&at, k),
+                None => f.planner.search_near(&at, f.goal, crate::plan::STICKY_MARGIN_M),
             }
             if let Some(before) = before.take() {
                 // The previous goal's distance now, bounded by one period at full speed.
@@ -477,13 +483,15 @@ impl Env {
             }
             let choice = match o.frontier_goal {
                 FrontierGoal::Nearest => f.planner.nearest_frontier_sticky(f.goal, crate::plan::STICKY_MARGIN_M),
-                // search_near searched everything when the kept goal is unreachable.
+                // search_to searched everything when the kept goal is unreachable.
                 FrontierGoal::Gain => match keep.filter(|&g| f.planner.distance_m(g).is_some()) {
                     Some(g) => Some(g),
                     None => {
                         f.since_choice = 0;
-                        let range_m = self.layout.max_range_m();
-                        f.planner.gain_frontier(range_m, crate::plan::GAIN_RAYS, o.frontier_gain_offset_m)
+                        match chosen {
+                            Some(choice) => choice,
+                            None => f.planner.gain_choice(&at, None, range_m, crate::plan::GAIN_RAYS, offset_m),
+                        }
                     }
                 },
             };

@@ -114,9 +114,9 @@ impl FrontierExplorer {
                     .max_by(|a, b| a.size.cmp(&b.size).then(b.distance_m.total_cmp(&a.distance_m)))
                     .map(|f| f.goal)
             }
+            // A full search's choice, searching as far as it needs.
             FrontierChoice::Gain => {
-                self.planner.search(&at, false);
-                self.planner.gain_frontier(env.beams().max_range_m(), GAIN_RAYS, GAIN_OFFSET_M)
+                self.planner.gain_choice(&at, None, env.beams().max_range_m(), GAIN_RAYS, GAIN_OFFSET_M)
             }
         }
     }

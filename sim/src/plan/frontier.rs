@@ -179,7 +179,7 @@ impl Planner {
 
     /// Builds the gain scan's ray offsets for `(range_m, rays)` unless they are built: the
     /// cells [`Planner::visible_unknown`]'s half-cell steps cross from a cell's centre.
-    fn prepare_rays(&mut self, range_m: f64, rays: usize) {
+    pub(super) fn prepare_rays(&mut self, range_m: f64, rays: usize) {
         let key = (range_m.to_bits(), rays);
         if self.scratch.key == Some(key) {
             return;

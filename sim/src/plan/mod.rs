@@ -19,6 +19,7 @@
 //! first frontier when only the nearest is wanted.
 
 mod frontier;
+mod gain;
 mod grid;
 mod search;
 #[cfg(test)]
@@ -126,6 +127,8 @@ pub struct Planner {
     open: bool,
     /// Scratch of the cluster walk and the gain choice, kept so a warm step allocates nothing.
     scratch: ClusterScratch,
+    /// Buffers of the bounded gain choice.
+    gain: gain::GainScratch,
 }
 
 impl Planner {
@@ -169,6 +172,7 @@ impl Planner {
             pending: 0,
             open: false,
             scratch: ClusterScratch::default(),
+            gain: gain::GainScratch::default(),
         }
     }
 

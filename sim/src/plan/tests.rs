@@ -305,3 +305,92 @@ fn update_and_search_equal_the_reference_on_partly_seen_rooms() {
     assert!(compared > 100_000, "too few reached cells compared: {compared}");
     assert!(sticky_checked > 200, "too few sticky choices compared: {sticky_checked}");
 }
+
+#[test]
+fn the_bounded_gain_choice_equals_the_full_search_and_walk() {
+    // On partly seen rooms, with closed cells, a blacklist and starts beside walls (the escape
+    // area) or off the grid: the same choice and the same goal distance as a full search and
+    // the cluster walk; settled on demand and finished, the same distances, parents and
+    // visiting order as the full search.
+    let config = SimConfig::default();
+    let source =
+        MapSource::Procedural { config: config.world.procedural.clone(), resolution_m: config.world.resolution_m };
+    let (mut compared, mut early) = (0, 0);
+    for seed in 1..=8u64 {
+        let mut env = Env::new(&config, source.clone()).unwrap();
+        env.reset(seed, &Start::Random).unwrap();
+        let truth = env.world().truth.clone();
+        let (mut fast, mut full) = (Planner::new(&truth, 0.2), Planner::new(&truth, 0.2));
+        for step in 0..150u64 {
+            let w = if (step / 15) % 2 == 0 { 0.3 } else { -0.2 };
+            env.step([0.3, w]).unwrap();
+            if env.episode().end.is_some() {
+                break;
+            }
+            if step % 5 != 0 {
+                continue;
+            }
+            let at = Point2::from(env.pose().translation.vector);
+            if step == 40 || step == 90 {
+                full.update(env.occupancy());
+                full.search(&at, false);
+                if let Some(goal) = full.nearest_frontier_sticky(None, 0.0) {
+                    let mut path = Vec::new();
+                    full.path_to(goal, &mut path);
+                    full.close_path_ahead(&path, 0.6);
+                    fast.closed.copy_from_slice(&full.closed);
+                    full.blacklist(goal, 1);
+                    fast.blacklist(goal, 1);
+                }
+            }
+            fast.update(env.occupancy());
+            full.update(env.occupancy());
+            for from in [at, at + Vector2::new(0.45, -0.3), Point2::new(0.05, 0.05), Point2::new(-1.0, 0.0)] {
+                full.search(&from, false);
+                let expected = full.gain_frontier(4.0, 32, 1.0);
+                let reached: Vec<usize> = (0..full.len()).filter(|&c| full.dist[c] != UNREACHED).collect();
+                let alsos = [None, Some(full.start), reached.last().copied(), reached.get(reached.len() / 2).copied()];
+                for also in alsos {
+                    let got = fast.gain_choice(&from, also, 4.0, 32, 1.0);
+                    assert_eq!(got, expected, "seed {seed} step {step} from {from}");
+                    early += fast.open as usize;
+                    for c in got.into_iter().chain(also) {
+                        assert!(fast.is_settled(c));
+                        assert_eq!(fast.distance_m(c), full.distance_m(c), "seed {seed} step {step}");
+                        let (mut a, mut b) = (Vec::new(), Vec::new());
+                        fast.path_to(c, &mut a);
+                        full.path_to(c, &mut b);
+                        assert_eq!(a, b, "seed {seed} step {step} cell {c}");
+                    }
+                    // Settled one cell at a time, then finished: the full search's state.
+                    for &c in reached.iter().step_by(97) {
+                        fast.settle(c);
+                        assert_eq!(fast.dist[c], full.dist[c]);
+                        assert_eq!(fast.parent[c], full.parent[c]);
+                    }
+                    fast.finish_search();
+                    assert_eq!(fast.dist, full.dist, "seed {seed} step {step} from {from}");
+                    assert_eq!(fast.visited, full.visited, "seed {seed} step {step} from {from}");
+                    for &c in &reached {
+                        assert_eq!(fast.parent[c], full.parent[c], "seed {seed} step {step} cell {c}");
+                    }
+                    compared += 1;
+                }
+                // search_to: the kept cell's distance and path, then the rest on demand.
+                for &k in reached.iter().step_by(211) {
+                    fast.search_to(&from, k);
+                    assert_eq!(fast.distance_m(k), full.distance_m(k));
+                    let (mut a, mut b) = (Vec::new(), Vec::new());
+                    fast.path_to(k, &mut a);
+                    full.path_to(k, &mut b);
+                    assert_eq!(a, b);
+                    fast.finish_search();
+                    assert_eq!(fast.dist, full.dist);
+                }
+            }
+        }
+    }
+    assert!(compared > 300, "too few choices compared: {compared}");
+    eprintln!("{early} of {compared} stopped early");
+    assert!(early > compared / 4, "the search rarely stopped early: {early} of {compared}");
+}

@@ -1,0 +1,239 @@
+//! The gain choice without a full search ([`Planner::gain_choice`]): the frontier clusters a
+//! full search would reach are found first from the runs of passable cells (no distances
+//! needed: a search reaches exactly the 4-connected passable cells around its start), then
+//! Dial's search runs only until every one of them has its goal. The result is
+//! [`Planner::search`] then [`Planner::gain_frontier`]'s, bit for bit; the search is left open
+//! and goes on where a later read needs more ([`Planner::settle`]).
+
+use super::{Planner, UNREACHED};
+use nalgebra::Point2;
+
+/// No cluster (a cell's label) / no cell yet (a cluster's goal).
+const NONE: u32 = u32::MAX;
+
+/// Cells `[x0, x1)` of row `y`.
+#[derive(Debug, Clone, Copy)]
+struct Run {
+    y: u32,
+    x0: u32,
+    x1: u32,
+}
+
+/// Reused buffers of [`Planner::gain_choice`]: no heap allocation once they have grown.
+#[derive(Debug, Clone, Default)]
+pub(super) struct GainScratch {
+    /// Runs of passable cells, row-major; row y's are `row_first[y]..row_first[y + 1]`.
+    runs: Vec<Run>,
+    row_first: Vec<u32>,
+    /// Per run: whether the search from the start reaches it.
+    reached: Vec<bool>,
+    queue: Vec<u32>,
+    /// Runs of reached frontier cells, row-major, with the same row index.
+    fruns: Vec<Run>,
+    frow_first: Vec<u32>,
+    /// Union-find over `fruns` (8-connected runs are one cluster), and each root's cluster.
+    union: Vec<u32>,
+    cluster_of_root: Vec<u32>,
+    /// Per cluster, in the order of its lowest cell: (distance, cell) of its goal so far.
+    goals: Vec<(u32, u32)>,
+    /// Per cell: the cluster of a reached frontier cell, else `NONE` (all `NONE` between calls).
+    label: Vec<u32>,
+}
+
+impl GainScratch {
+    fn find(&mut self, mut i: u32) -> u32 {
+        // Path halving; every link points to a lower index, so bounded by the run count.
+        while self.union[i as usize] != i {
+            let next = self.union[self.union[i as usize] as usize];
+            self.union[i as usize] = next;
+            i = next;
+        }
+        i
+    }
+
+    fn join(&mut self, a: u32, b: u32) {
+        let (a, b) = (self.find(a), self.find(b));
+        let (low, high) = (a.min(b), a.max(b));
+        self.union[high as usize] = low;
+    }
+}
+
+impl Planner {
+    /// [`Planner::search`]`(from, false)` then [`Planner::gain_frontier`]`(range_m, rays,
+    /// offset_m)`, the same choice, without searching the whole room: the search stops once
+    /// every frontier cluster it would reach has its goal (its nearest cell) and `also`, when
+    /// given, its final distance. Afterwards [`Planner::distance_m`] and the path of the
+    /// choice and of `also` read as after the full search; anything farther needs
+    /// [`Planner::settle`] first (as [`Planner::close_path_ahead`] does).
+    pub fn gain_choice(
+        &mut self,
+        from: &Point2<f64>,
+        also: Option<usize>,
+        range_m: f64,
+        rays: usize,
+        offset_m: f64,
+    ) -> Option<usize> {
+        self.prepare_rays(range_m, rays);
+        let start = self.begin(from)?;
+        let mut g = std::mem::take(&mut self.gain);
+        if g.label.len() != self.len() {
+            g.label = vec![NONE; self.len()];
+        }
+        let clusters = self.reached_clusters(start, &mut g);
+        let mut touched = 0;
+        // Bounded: every level pops something or ends with the search.
+        while self.pending > 0 && !(touched == clusters && also.is_none_or(|k| self.dist[k] < self.level)) {
+            self.expand_level(|p, c| {
+                let k = g.label[c];
+                if k != NONE {
+                    // Cells pop by distance: a cluster's first is its nearest, and among equals
+                    // the lowest index is its goal, as the full walk picks.
+                    let (d, goal) = &mut g.goals[k as usize];
+                    if *d == UNREACHED {
+                        (*d, *goal) = (p.dist[c], c as u32);
+                        touched += 1;
+                    } else if *d == p.dist[c] && (c as u32) < *goal {
+                        *goal = c as u32;
+                    }
+                }
+                false
+            });
+        }
+        self.open = self.pending > 0;
+        for i in 0..g.fruns.len() {
+            let r = g.fruns[i];
+            let row = r.y as usize * self.width;
+            g.label[row + r.x0 as usize..row + r.x1 as usize].fill(NONE);
+        }
+        // As gain_frontier: the clusters in the order of their lowest cell, the first of equals.
+        let mut best: Option<(f64, usize)> = None;
+        for &(_, goal) in &g.goals {
+            let goal = goal as usize;
+            let gain = self.scan_unknown(goal, &self.scratch) as f64 + 1.0;
+            let value = gain / (self.distance_m(goal).unwrap_or(f64::INFINITY) + offset_m);
+            if best.is_none_or(|(b, _)| value > b) {
+                best = Some((value, goal));
+            }
+        }
+        self.gain = g;
+        best.map(|(_, goal)| goal)
+    }
+
+    /// The frontier clusters a full search from `start` reaches (8-connected reached frontier
+    /// cells), from the passable runs: labels their cells in `g.label` and returns how many.
+    fn reached_clusters(&self, start: usize, g: &mut GainScratch) -> usize {
+        let (w, h) = (self.width, self.height);
+        g.runs.clear();
+        g.row_first.clear();
+        for y in 0..h {
+            g.row_first.push(g.runs.len() as u32);
+            let row = &self.passable[y * w..(y + 1) * w];
+            let mut x = 0;
+            while x < w {
+                if !row[x] {
+                    x += 1;
+                    continue;
+                }
+                let x0 = x;
+                while x < w && row[x] {
+                    x += 1;
+                }
+                g.runs.push(Run { y: y as u32, x0: x0 as u32, x1: x as u32 });
+            }
+        }
+        g.row_first.push(g.runs.len() as u32);
+        // The search reaches the start and the 4-connected passable cells around its passable
+        // 4-neighbours (a diagonal move needs both cells beside it passable: no other way on).
+        g.reached.clear();
+        g.reached.resize(g.runs.len(), false);
+        g.queue.clear();
+        let (sx, sy) = (start % w, start / w);
+        for (x, y) in [(sx, sy), (sx.wrapping_sub(1), sy), (sx + 1, sy), (sx, sy.wrapping_sub(1)), (sx, sy + 1)] {
+            if x < w && y < h && self.passable[y * w + x] {
+                let rows = g.row_first[y] as usize..g.row_first[y + 1] as usize;
+                let r = rows.start + g.runs[rows].partition_point(|r| r.x1 as usize <= x);
+                if !g.reached[r] {
+                    g.reached[r] = true;
+                    g.queue.push(r as u32);
+                }
+            }
+        }
+        // Each run is queued once.
+        while let Some(r) = g.queue.pop() {
+            let run = g.runs[r as usize];
+            for ny in [run.y.wrapping_sub(1), run.y + 1] {
+                if ny as usize >= h {
+                    continue;
+                }
+                let rows = g.row_first[ny as usize] as usize..g.row_first[ny as usize + 1] as usize;
+                let mut q = rows.start + g.runs[rows.clone()].partition_point(|o| o.x1 <= run.x0);
+                while q < rows.end && g.runs[q].x0 < run.x1 {
+                    if !g.reached[q] {
+                        g.reached[q] = true;
+                        g.queue.push(q as u32);
+                    }
+                    q += 1;
+                }
+            }
+        }
+        // Frontier cells are traversable, so passable: all reached ones lie in reached runs.
+        g.fruns.clear();
+        g.frow_first.clear();
+        for y in 0..h {
+            g.frow_first.push(g.fruns.len() as u32);
+            for r in g.row_first[y] as usize..g.row_first[y + 1] as usize {
+                if !g.reached[r] {
+                    continue;
+                }
+                let Run { x0, x1, .. } = g.runs[r];
+                let (mut x, row) = (x0 as usize, y * w);
+                while x < x1 as usize {
+                    if !self.is_frontier(row + x) {
+                        x += 1;
+                        continue;
+                    }
+                    let start = x;
+                    while x < x1 as usize && self.is_frontier(row + x) {
+                        x += 1;
+                    }
+                    g.fruns.push(Run { y: y as u32, x0: start as u32, x1: x as u32 });
+                }
+            }
+        }
+        g.frow_first.push(g.fruns.len() as u32);
+        // 8-connected runs of neighbouring rows are one cluster: [a0, a1) and [b0, b1) touch
+        // when a0 <= b1 and b0 <= a1. Both rows' runs are sorted and apart, so one pass each.
+        g.union.clear();
+        g.union.extend(0..g.fruns.len() as u32);
+        for y in 1..h {
+            let (mut i, end_i) = (g.frow_first[y], g.frow_first[y + 1]);
+            let (mut j, end_j) = (g.frow_first[y - 1], g.frow_first[y]);
+            while i < end_i && j < end_j {
+                let (a, b) = (g.fruns[i as usize], g.fruns[j as usize]);
+                if a.x0 <= b.x1 && b.x0 <= a.x1 {
+                    g.join(i, j);
+                }
+                // The run that ends first (b reaching one cell further) touches nothing later.
+                if a.x1 <= b.x1 {
+                    i += 1;
+                } else {
+                    j += 1;
+                }
+            }
+        }
+        g.cluster_of_root.clear();
+        g.cluster_of_root.resize(g.fruns.len(), NONE);
+        g.goals.clear();
+        for i in 0..g.fruns.len() {
+            let root = g.find(i as u32) as usize;
+            if g.cluster_of_root[root] == NONE {
+                g.cluster_of_root[root] = g.goals.len() as u32;
+                g.goals.push((UNREACHED, NONE));
+            }
+            let (k, r) = (g.cluster_of_root[root], g.fruns[i]);
+            let row = r.y as usize * w;
+            g.label[row + r.x0 as usize..row + r.x1 as usize].fill(k);
+        }
+        g.goals.len()
+    }
+}
