@@ -430,7 +430,7 @@ impl Env {
         let o = &self.config.observation;
         let at = Point2::from(self.pose.translation.vector);
         if f.synced {
-            f.planner.update_cells(&self.map, self.map.last_scan_cells());
+            f.planner.update_cells(&self.map, self.map.last_scan_changed());
         } else {
             f.planner.update(&self.map);
             f.synced = true;

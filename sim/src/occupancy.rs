@@ -74,8 +74,10 @@ pub struct OccupancyMap {
     /// Cells touched by the pending scan, each once (`touched_len` of them).
     touched: Vec<u32>,
     touched_len: usize,
-    /// Cells the last applied scan updated: `touched[..last_scan_len]`.
+    /// Cells the last applied scan updated: `touched[..last_scan_len]`, those whose
+    /// [`CellClass`] it changed first (`touched[..last_scan_changed]`).
     last_scan_len: usize,
+    last_scan_changed: usize,
     tag: u32,
     miss: i16,
     hit: i16,
@@ -124,6 +126,7 @@ impl OccupancyMap {
             touched: vec![0; cells + 1],
             touched_len: 0,
             last_scan_len: 0,
+            last_scan_changed: 0,
             tag: 1,
             miss: q(config.p_miss),
             hit: q(config.p_hit),
@@ -170,6 +173,7 @@ impl OccupancyMap {
         self.word.copy_from_slice(&self.base_words);
         self.touched_len = 0;
         self.last_scan_len = 0;
+        self.last_scan_changed = 0;
         self.tag = 1;
         self.observed_cells = 0;
         self.covered_cells = 0;
@@ -220,6 +224,13 @@ impl OccupancyMap {
     /// ([`crate::plan::Planner::update_cells`]). Valid until the next scan marks a cell.
     pub fn last_scan_cells(&self) -> &[u32] {
         &self.touched[..self.last_scan_len]
+    }
+
+    /// The first of [`OccupancyMap::last_scan_cells`]: those whose [`CellClass`] the last
+    /// applied scan changed (every cell whose class changed since the scan before it is among
+    /// them). Valid until the next scan marks a cell.
+    pub fn last_scan_changed(&self) -> &[u32] {
+        &self.touched[..self.last_scan_changed]
     }
 
     /// Number of cells updated at least once.
@@ -346,8 +357,11 @@ impl OccupancyMap {
         let (miss, hit) = (self.miss as i32, self.hit as i32);
         let (fall, levels) = (&self.fall[..], self.levels);
         let word = &mut self.word[..];
-        for &cell in &self.touched[..self.touched_len] {
-            let cell = cell as usize;
+        let touched = &mut self.touched[..self.touched_len];
+        // touched[..changed] have had their class changed, touched[changed..i] not.
+        let mut changed = 0;
+        for i in 0..touched.len() {
+            let cell = touched[i] as usize;
             let w = word[cell];
             let before = level_of(w) as i32;
             let is_hit = (w & PENDING_HIT != 0) as usize;
@@ -358,7 +372,11 @@ impl OccupancyMap {
             covered += (first_seen && w & COUNTS_FOR_COVERAGE != 0) as u32;
             word[cell] =
                 ((after as i16 as u16 as u32) << LEVEL_SHIFT) | (w & (FLAGS | TAG_MASK) & !PENDING_HIT) | OBSERVED;
+            // Branch-free: a swap with an unchanged cell keeps both sides as they are.
+            touched.swap(changed, i);
+            changed += (first_seen || (before > 0) != (after > 0)) as usize;
         }
+        self.last_scan_changed = changed;
         update.explored = explored;
         self.mass -= update.explored;
         self.observed_cells += update.cells_first_seen as usize;

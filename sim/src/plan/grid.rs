@@ -52,26 +52,39 @@ impl Planner {
     /// traversability around them, O(cells) instead of O(map). The same grid as a full update.
     pub fn update_cells(&mut self, map: &OccupancyMap, cells: &[u32]) {
         debug_assert!(map.width() == self.fine_width && map.height() == self.fine_height);
-        let f = self.factor;
+        let (f, fw) = (self.factor, self.fine_width);
         self.dirty_cells.clear();
+        self.dirty_xy.clear();
         for &cell in cells {
-            let (fx, fy) = (cell as usize % self.fine_width, cell as usize / self.fine_width);
-            let c = (fy / f) * self.width + self.coarse_column[fx] as usize;
+            // The fine row by a multiplication, put right where the float rounding is off.
+            let cell = cell as usize;
+            let mut fy = (cell as f64 * self.fine_width_inverse) as usize;
+            if fy * fw > cell {
+                fy -= 1;
+            } else if (fy + 1) * fw <= cell {
+                fy += 1;
+            }
+            let fx = cell - fy * fw;
+            debug_assert_eq!((fx, fy), (cell % fw, cell / fw));
+            let (cx, cy) = (self.coarse_column[fx], self.coarse_row[fy]);
+            let c = cy as usize * self.width + cx as usize;
             if !self.dirty[c] {
                 self.dirty[c] = true;
                 self.dirty_cells.push(c as u32);
+                self.dirty_xy.push((cx, cy));
             }
         }
         // Only a change of `occupied` moves traversability: keep those cells in the list.
         let mut changed = 0;
         for i in 0..self.dirty_cells.len() {
             let c = self.dirty_cells[i] as usize;
+            let (cx, cy) = self.dirty_xy[i];
+            let (cx, cy) = (cx as usize, cy as usize);
             self.dirty[c] = false;
-            let (cx, cy) = (c % self.width, c / self.width);
             let (mut occupied, mut unknown) = (false, 0u8);
             for fy in cy * f..((cy + 1) * f).min(self.fine_height) {
-                let base = fy * self.fine_width;
-                for fx in cx * f..((cx + 1) * f).min(self.fine_width) {
+                let base = fy * fw;
+                for fx in cx * f..((cx + 1) * f).min(fw) {
                     match map.class(base + fx) {
                         CellClass::Unknown => unknown += 1,
                         CellClass::Occupied => occupied = true,
@@ -82,15 +95,16 @@ impl Planner {
             if self.occupied[c] != occupied {
                 self.occupied[c] = occupied;
                 self.dirty_cells[changed] = c as u32;
+                self.dirty_xy[changed] = self.dirty_xy[i];
                 changed += 1;
             }
             self.unknown[c] = unknown;
         }
         self.dirty_cells.truncate(changed);
+        self.dirty_xy.truncate(changed);
         let (w, h) = (self.width as i64, self.height as i64);
-        for i in 0..self.dirty_cells.len() {
-            let c = self.dirty_cells[i] as usize;
-            let (cx, cy) = ((c % self.width) as i64, (c / self.width) as i64);
+        for i in 0..self.dirty_xy.len() {
+            let (cx, cy) = (self.dirty_xy[i].0 as i64, self.dirty_xy[i].1 as i64);
             for y in (cy - 1).max(0)..=(cy + 1).min(h - 1) {
                 for x in (cx - 1).max(0)..=(cx + 1).min(w - 1) {
                     let blocked = x == 0

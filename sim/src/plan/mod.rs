@@ -106,12 +106,17 @@ pub struct Planner {
     inner: Vec<bool>,
     /// Per update: whether a row-neighbour (or the cell) is occupied or off the grid.
     row_blocked: Vec<bool>,
-    /// Coarse column of every fine column.
+    /// Coarse column of every fine column, coarse row of every fine row.
     coarse_column: Vec<u32>,
+    coarse_row: Vec<u32>,
+    /// 1 / `fine_width`, for the row of a fine cell without a division.
+    fine_width_inverse: f64,
     /// Per incremental update: the coarse cells to rebuild, each once (then those whose
     /// `occupied` changed).
     dirty: Vec<bool>,
     dirty_cells: Vec<u32>,
+    /// The column and row of each of `dirty_cells`.
+    dirty_xy: Vec<(u32, u32)>,
     dist: Vec<u32>,
     parent: Vec<u32>,
     /// The cells the last search finished (popped with their final distance), in that order.
@@ -161,8 +166,11 @@ impl Planner {
                 .collect(),
             row_blocked: vec![false; n],
             coarse_column: (0..truth.width()).map(|fx| (fx / factor) as u32).collect(),
+            coarse_row: (0..truth.height()).map(|fy| (fy / factor) as u32).collect(),
+            fine_width_inverse: 1.0 / truth.width().max(1) as f64,
             dirty: vec![false; n],
             dirty_cells: Vec::new(),
+            dirty_xy: Vec::new(),
             dist: vec![UNREACHED; n],
             parent: vec![u32::MAX; n],
             visited: Vec::with_capacity(n),

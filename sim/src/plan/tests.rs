@@ -216,6 +216,8 @@ fn update_and_search_equal_the_reference_on_partly_seen_rooms() {
         // Updated from each scan's cells only, from the first scan's full update on.
         let mut incremental = Planner::new(&truth, 0.2);
         incremental.update(env.occupancy());
+        // The same from the cells whose class changed only (the features' update).
+        let mut changed = incremental.clone();
         for step in 0..120u64 {
             // A wandering robot: the map fills in from one side.
             let w = if (step / 15) % 2 == 0 { 0.3 } else { -0.2 };
@@ -224,6 +226,7 @@ fn update_and_search_equal_the_reference_on_partly_seen_rooms() {
                 break;
             }
             incremental.update_cells(env.occupancy(), env.occupancy().last_scan_cells());
+            changed.update_cells(env.occupancy(), env.occupancy().last_scan_changed());
             if step % 10 != 0 {
                 continue;
             }
@@ -238,8 +241,10 @@ fn update_and_search_equal_the_reference_on_partly_seen_rooms() {
                     reference.closed.copy_from_slice(&fast.closed);
                     // As close_path_ahead does: closed, and not traversable from now on.
                     for c in (0..fast.len()).filter(|&c| fast.closed[c]) {
-                        incremental.closed[c] = true;
-                        incremental.traversable[c] = false;
+                        for p in [&mut incremental, &mut changed] {
+                            p.closed[c] = true;
+                            p.traversable[c] = false;
+                        }
                     }
                     fast.blacklist(goal, 1);
                     reference.blacklist(goal, 1);
@@ -253,6 +258,9 @@ fn update_and_search_equal_the_reference_on_partly_seen_rooms() {
             assert_eq!(incremental.occupied, reference.occupied, "seed {seed} step {step}");
             assert_eq!(incremental.unknown, reference.unknown, "seed {seed} step {step}");
             assert_eq!(incremental.traversable, reference.traversable, "seed {seed} step {step}");
+            assert_eq!(changed.occupied, reference.occupied, "seed {seed} step {step}");
+            assert_eq!(changed.unknown, reference.unknown, "seed {seed} step {step}");
+            assert_eq!(changed.traversable, reference.traversable, "seed {seed} step {step}");
             // From the robot, from a cell beside a wall (the escape area), from the corner.
             let at = Point2::from(env.pose().translation.vector);
             for from in [at, at + Vector2::new(0.45, -0.3), Point2::new(0.05, 0.05)] {

@@ -168,3 +168,44 @@ fn coverage_never_decreases_within_an_episode() {
         })
         .unwrap();
 }
+
+#[test]
+fn the_last_scans_changed_cells_are_those_whose_class_it_changed() {
+    // By brute force over every cell: the cells whose class (unknown, free, occupied) differs
+    // from the scan before are exactly the first of the scan's cells, each once.
+    let mut runner = TestRunner::new(proptest_config(8, 23));
+    let actions = prop::collection::vec((0.0f32..0.4, -0.4f32..0.4), 30..90);
+    runner
+        .run(&(any::<u64>(), any::<bool>(), actions), |(seed, noisy, actions)| {
+            let mut config = SimConfig::default();
+            if noisy {
+                config.laser.range_noise_std_m = 0.05;
+            }
+            let truth = if seed % 2 == 0 { builtin("obstacles") } else { small_room(seed) };
+            let mut env = env_on(&config, truth, seed);
+            let classes =
+                |map: &OccupancyMap| (0..map.width() * map.height()).map(|i| map.class(i)).collect::<Vec<_>>();
+            let mut before = classes(env.occupancy());
+            for (v, w) in actions {
+                let outcome = env.step([v, w]).unwrap();
+                let map = env.occupancy();
+                let after = classes(map);
+                let mut changed: Vec<u32> =
+                    (0..after.len()).filter(|&i| after[i] != before[i]).map(|i| i as u32).collect();
+                let mut got = map.last_scan_changed().to_vec();
+                got.sort_unstable();
+                changed.sort_unstable();
+                prop_assert_eq!(got, changed);
+                let mut all = map.last_scan_cells().to_vec();
+                all.sort_unstable();
+                all.dedup();
+                prop_assert_eq!(all.len(), map.last_scan_cells().len());
+                before = after;
+                if outcome.terminal || outcome.truncated {
+                    break;
+                }
+            }
+            Ok(())
+        })
+        .unwrap();
+}
