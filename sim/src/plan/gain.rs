@@ -31,6 +31,8 @@ pub(super) struct GainScratch {
     /// Runs of reached frontier cells, row-major, with the same row index.
     fruns: Vec<Run>,
     frow_first: Vec<u32>,
+    /// One row's frontier cells.
+    frontier: Vec<bool>,
     /// Union-find over `fruns` (8-connected runs are one cluster), and each root's cluster.
     union: Vec<u32>,
     cluster_of_root: Vec<u32>,
@@ -58,7 +60,52 @@ impl GainScratch {
     }
 }
 
+/// The first index at or after `from` where `row` holds `value` (`row.len()` if none), eight
+/// cells a step.
+fn find(row: &[bool], from: usize, value: bool) -> usize {
+    let flip = if value { 0 } else { 0x0101_0101_0101_0101u64 };
+    let mut x = from;
+    while x + 8 <= row.len() {
+        let chunk: [bool; 8] = row[x..x + 8].try_into().expect("8 cells");
+        let bytes = u64::from_le_bytes(chunk.map(u8::from)) ^ flip;
+        if bytes != 0 {
+            return x + (bytes.trailing_zeros() / 8) as usize;
+        }
+        x += 8;
+    }
+    while x < row.len() && row[x] != value {
+        x += 1;
+    }
+    x
+}
+
+/// Appends the runs of set cells of `row` (its first cell is column `x0` of row `y`).
+fn push_runs(row: &[bool], x0: usize, y: usize, out: &mut Vec<Run>) {
+    let mut x = find(row, 0, true);
+    // Each round moves x past one run: bounded by the row's length.
+    while x < row.len() {
+        let end = find(row, x, false);
+        out.push(Run { y: y as u32, x0: (x0 + x) as u32, x1: (x0 + end) as u32 });
+        x = find(row, end, true);
+    }
+}
+
 impl Planner {
+    /// [`Planner::is_frontier`] of the inner cells `x0..x1` of inner row `y`, into `out`
+    /// (branch-free, so it vectorises).
+    fn frontier_row(&self, y: usize, x0: usize, x1: usize, out: &mut [bool]) {
+        let w = self.width;
+        let (a, b) = (y * w + x0, y * w + x1);
+        let (unknown, occupied) = (&self.unknown, &self.occupied);
+        let open = |c: usize| unknown[c] as u32 * !occupied[c] as u32;
+        let (traversable, blacklisted) = (&self.traversable[a..b], &self.blacklisted[a..b]);
+        for (i, f) in out.iter_mut().enumerate() {
+            let c = a + i;
+            let sum = unknown[c] as u32 + open(c - 1) + open(c + 1) + open(c - w) + open(c + w);
+            *f = traversable[i] & !blacklisted[i] & (sum >= super::FRONTIER_MIN_UNKNOWN);
+        }
+    }
+
     /// [`Planner::search`]`(from, false)` then [`Planner::gain_frontier`]`(range_m, rays,
     /// offset_m)`, the same choice, without searching the whole room: the search stops once
     /// every frontier cluster it would reach has its goal (its nearest cell) and `also`, when
@@ -121,25 +168,14 @@ impl Planner {
 
     /// The frontier clusters a full search from `start` reaches (8-connected reached frontier
     /// cells), from the passable runs: labels their cells in `g.label` and returns how many.
+    #[inline(never)]
     fn reached_clusters(&self, start: usize, g: &mut GainScratch) -> usize {
         let (w, h) = (self.width, self.height);
         g.runs.clear();
         g.row_first.clear();
         for y in 0..h {
             g.row_first.push(g.runs.len() as u32);
-            let row = &self.passable[y * w..(y + 1) * w];
-            let mut x = 0;
-            while x < w {
-                if !row[x] {
-                    x += 1;
-                    continue;
-                }
-                let x0 = x;
-                while x < w && row[x] {
-                    x += 1;
-                }
-                g.runs.push(Run { y: y as u32, x0: x0 as u32, x1: x as u32 });
-            }
+            push_runs(&self.passable[y * w..(y + 1) * w], 0, y, &mut g.runs);
         }
         g.row_first.push(g.runs.len() as u32);
         // The search reaches the start and the 4-connected passable cells around its passable
@@ -177,27 +213,27 @@ impl Planner {
             }
         }
         // Frontier cells are traversable, so passable: all reached ones lie in reached runs.
+        // Traversable cells are never on the grid's edge: only inner rows and columns count.
         g.fruns.clear();
         g.frow_first.clear();
+        g.frontier.clear();
+        g.frontier.resize(w, false);
         for y in 0..h {
             g.frow_first.push(g.fruns.len() as u32);
+            if y == 0 || y + 1 == h {
+                continue;
+            }
             for r in g.row_first[y] as usize..g.row_first[y + 1] as usize {
                 if !g.reached[r] {
                     continue;
                 }
-                let Run { x0, x1, .. } = g.runs[r];
-                let (mut x, row) = (x0 as usize, y * w);
-                while x < x1 as usize {
-                    if !self.is_frontier(row + x) {
-                        x += 1;
-                        continue;
-                    }
-                    let start = x;
-                    while x < x1 as usize && self.is_frontier(row + x) {
-                        x += 1;
-                    }
-                    g.fruns.push(Run { y: y as u32, x0: start as u32, x1: x as u32 });
+                let run = g.runs[r];
+                let (x0, x1) = ((run.x0 as usize).max(1), (run.x1 as usize).min(w - 1));
+                if x0 >= x1 {
+                    continue;
                 }
+                self.frontier_row(y, x0, x1, &mut g.frontier[x0..x1]);
+                push_runs(&g.frontier[x0..x1], x0, y, &mut g.fruns);
             }
         }
         g.frow_first.push(g.fruns.len() as u32);
