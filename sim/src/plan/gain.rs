@@ -94,15 +94,17 @@ impl Planner {
     /// [`Planner::is_frontier`] of the inner cells `x0..x1` of inner row `y`, into `out`
     /// (branch-free, so it vectorises).
     fn frontier_row(&self, y: usize, x0: usize, x1: usize, out: &mut [bool]) {
-        let w = self.width;
-        let (a, b) = (y * w + x0, y * w + x1);
-        let (unknown, occupied) = (&self.unknown, &self.occupied);
-        let open = |c: usize| unknown[c] as u32 * !occupied[c] as u32;
-        let (traversable, blacklisted) = (&self.traversable[a..b], &self.blacklisted[a..b]);
-        for (i, f) in out.iter_mut().enumerate() {
-            let c = a + i;
-            let sum = unknown[c] as u32 + open(c - 1) + open(c + 1) + open(c - w) + open(c + w);
-            *f = traversable[i] & !blacklisted[i] & (sum >= super::FRONTIER_MIN_UNKNOWN);
+        let (w, n) = (self.width, x1 - x0);
+        let a = y * w + x0;
+        // Equal-length windows of the row, its left, right, upper and lower neighbours.
+        let open = |at: usize| (&self.unknown[at..at + n], &self.occupied[at..at + n]);
+        let unknown = &self.unknown[a..a + n];
+        let (l, r, up, down) = (open(a - 1), open(a + 1), open(a - w), open(a + w));
+        let (traversable, blacklisted, out) = (&self.traversable[a..a + n], &self.blacklisted[a..a + n], &mut out[..n]);
+        for i in 0..n {
+            let side = |(u, o): (&[u8], &[bool])| u[i] as u32 * !o[i] as u32;
+            let sum = unknown[i] as u32 + side(l) + side(r) + side(up) + side(down);
+            out[i] = traversable[i] & !blacklisted[i] & (sum >= super::FRONTIER_MIN_UNKNOWN);
         }
     }
 

@@ -150,37 +150,40 @@ impl Planner {
     fn relax(&mut self, c: usize, d: u32) {
         let w = self.width;
         if self.inner[c] {
-            let p = &self.passable;
-            let (east, west, south, north) = (p[c + 1], p[c - 1], p[c + w], p[c - w]);
-            let ne = east && south && p[c + w + 1];
-            let se = east && north && p[c + 1 - w];
-            let nw = west && south && p[c + w - 1];
-            let sw = west && north && p[c - w - 1];
+            // The 3 x 3 block around c as one window of each array (index w + 1 is c), so
+            // the moves need no bounds test of their own.
+            let lo = c - w - 1;
+            let span = 2 * w + 3;
+            let p = &self.passable[lo..lo + span];
+            let (east, west, south, north) = (p[w + 2], p[w], p[2 * w + 1], p[1]);
+            let ne = east && south && p[2 * w + 2];
+            let se = east && north && p[2];
+            let nw = west && south && p[2 * w];
+            let sw = west && north && p[0];
             let (o, g) = (d + ORTHOGONAL, d + DIAGONAL);
-            if east {
-                self.offer(c, c + 1, o);
+            let dist = &mut self.dist[lo..lo + span];
+            // The moves that shorten a neighbour's distance, found first (the 8 cells differ, so
+            // no write below changes another's test), then applied in MOVES order.
+            let window = [w + 2, w, 2 * w + 1, 1, 2 * w + 2, 2, 2 * w, 0];
+            let allowed = [east, west, south, north, ne, se, nw, sw];
+            let mut better = 0u32;
+            for i in 0..8 {
+                let nd = if i < 4 { o } else { g };
+                better |= ((allowed[i] & (nd < dist[window[i]])) as u32) << i;
             }
-            if west {
-                self.offer(c, c - 1, o);
+            let parent = &mut self.parent[lo..lo + span];
+            let mut pushed = 0;
+            // One round per set bit.
+            while better != 0 {
+                let i = better.trailing_zeros() as usize;
+                better &= better - 1;
+                let (k, nd) = (window[i], if i < 4 { o } else { g });
+                dist[k] = nd;
+                parent[k] = c as u32;
+                self.buckets[nd as usize % BUCKETS].push((lo + k) as u32);
+                pushed += 1;
             }
-            if south {
-                self.offer(c, c + w, o);
-            }
-            if north {
-                self.offer(c, c - w, o);
-            }
-            if ne {
-                self.offer(c, c + w + 1, g);
-            }
-            if se {
-                self.offer(c, c + 1 - w, g);
-            }
-            if nw {
-                self.offer(c, c + w - 1, g);
-            }
-            if sw {
-                self.offer(c, c - w - 1, g);
-            }
+            self.pending += pushed;
             return;
         }
         // On the grid's edge (only the start's escape area can be): with bounds checks.
