@@ -389,7 +389,12 @@ impl Env {
             self.ranges_m[k] = range;
             self.observation[k] = (range / max_range_m) as f32;
         }
-        let explored = self.map.apply_scan().explored;
+        // The frontier features' planner updates from the cells whose class changed.
+        let explored = if self.frontier.is_some() {
+            self.map.apply_scan_tracking_changes().explored
+        } else {
+            self.map.apply_scan().explored
+        };
         if self.frontier.is_some() {
             self.frontier_features();
         }

@@ -74,10 +74,14 @@ pub struct OccupancyMap {
     /// Cells touched by the pending scan, each once (`touched_len` of them).
     touched: Vec<u32>,
     touched_len: usize,
-    /// Cells the last applied scan updated: `touched[..last_scan_len]`, those whose
-    /// [`CellClass`] it changed first (`touched[..last_scan_changed]`).
+    /// Cells the last applied scan updated: `touched[..last_scan_len]`.
     last_scan_len: usize,
+    /// Those of them whose [`CellClass`] it changed: `changed[..last_scan_changed]` (one spare
+    /// slot: the loop writes an index before deciding to keep it).
+    changed: Vec<u32>,
     last_scan_changed: usize,
+    /// Whether the last scan was applied by [`OccupancyMap::apply_scan_tracking_changes`].
+    changes_tracked: bool,
     tag: u32,
     miss: i16,
     hit: i16,
@@ -126,7 +130,9 @@ impl OccupancyMap {
             touched: vec![0; cells + 1],
             touched_len: 0,
             last_scan_len: 0,
+            changed: vec![0; cells + 1],
             last_scan_changed: 0,
+            changes_tracked: false,
             tag: 1,
             miss: q(config.p_miss),
             hit: q(config.p_hit),
@@ -226,11 +232,16 @@ impl OccupancyMap {
         &self.touched[..self.last_scan_len]
     }
 
-    /// The first of [`OccupancyMap::last_scan_cells`]: those whose [`CellClass`] the last
-    /// applied scan changed (every cell whose class changed since the scan before it is among
-    /// them). Valid until the next scan marks a cell.
+    /// Those of [`OccupancyMap::last_scan_cells`] whose [`CellClass`] the last applied scan
+    /// changed, each once, in the same order: every cell whose class changed since the scan
+    /// before it. After [`OccupancyMap::apply_scan`] (which does not sort them out) all of
+    /// `last_scan_cells`. Valid until the next scan is applied.
     pub fn last_scan_changed(&self) -> &[u32] {
-        &self.touched[..self.last_scan_changed]
+        if self.changes_tracked {
+            &self.changed[..self.last_scan_changed]
+        } else {
+            self.last_scan_cells()
+        }
     }
 
     /// Number of cells updated at least once.
@@ -350,6 +361,18 @@ impl OccupancyMap {
     /// Applies the pending scan and returns what it did.
     #[inline]
     pub fn apply_scan(&mut self) -> ScanUpdate {
+        self.apply::<false>()
+    }
+
+    /// [`OccupancyMap::apply_scan`], also listing the cells whose class the scan changed
+    /// ([`OccupancyMap::last_scan_changed`]; a little more work per cell).
+    #[inline]
+    pub fn apply_scan_tracking_changes(&mut self) -> ScanUpdate {
+        self.apply::<true>()
+    }
+
+    #[inline(always)]
+    fn apply<const CHANGES: bool>(&mut self) -> ScanUpdate {
         let mut update = ScanUpdate { cells_updated: self.touched_len as u32, ..ScanUpdate::default() };
         let mut explored = 0.0;
         let mut covered = 0u32;
@@ -357,11 +380,11 @@ impl OccupancyMap {
         let (miss, hit) = (self.miss as i32, self.hit as i32);
         let (fall, levels) = (&self.fall[..], self.levels);
         let word = &mut self.word[..];
-        let touched = &mut self.touched[..self.touched_len];
-        // touched[..changed] have had their class changed, touched[changed..i] not.
+        let touched = &self.touched[..self.touched_len];
+        let changed_cells = &mut self.changed[..];
         let mut changed = 0;
-        for i in 0..touched.len() {
-            let cell = touched[i] as usize;
+        for &cell in touched {
+            let cell = cell as usize;
             let w = word[cell];
             let before = level_of(w) as i32;
             let is_hit = (w & PENDING_HIT != 0) as usize;
@@ -372,10 +395,13 @@ impl OccupancyMap {
             covered += (first_seen && w & COUNTS_FOR_COVERAGE != 0) as u32;
             word[cell] =
                 ((after as i16 as u16 as u32) << LEVEL_SHIFT) | (w & (FLAGS | TAG_MASK) & !PENDING_HIT) | OBSERVED;
-            // Branch-free: a swap with an unchanged cell keeps both sides as they are.
-            touched.swap(changed, i);
-            changed += (first_seen || (before > 0) != (after > 0)) as usize;
+            if CHANGES {
+                // Branch-free, as the beam loop: write the index, keep it if the class changed.
+                changed_cells[changed] = cell as u32;
+                changed += (first_seen || (before > 0) != (after > 0)) as usize;
+            }
         }
+        self.changes_tracked = CHANGES;
         self.last_scan_changed = changed;
         update.explored = explored;
         self.mass -= update.explored;

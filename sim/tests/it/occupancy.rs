@@ -172,7 +172,8 @@ fn coverage_never_decreases_within_an_episode() {
 #[test]
 fn the_last_scans_changed_cells_are_those_whose_class_it_changed() {
     // By brute force over every cell: the cells whose class (unknown, free, occupied) differs
-    // from the scan before are exactly the first of the scan's cells, each once.
+    // from the scan before are exactly the ones listed (scans applied by an env with the
+    // frontier features, which track them), each once, all among the scan's cells.
     let mut runner = TestRunner::new(proptest_config(8, 23));
     let actions = prop::collection::vec((0.0f32..0.4, -0.4f32..0.4), 30..90);
     runner
@@ -182,6 +183,7 @@ fn the_last_scans_changed_cells_are_those_whose_class_it_changed() {
                 config.laser.range_noise_std_m = 0.05;
             }
             let truth = if seed % 2 == 0 { builtin("obstacles") } else { small_room(seed) };
+            config.observation.frontier = true;
             let mut env = env_on(&config, truth, seed);
             let classes =
                 |map: &OccupancyMap| (0..map.width() * map.height()).map(|i| map.class(i)).collect::<Vec<_>>();
@@ -195,11 +197,12 @@ fn the_last_scans_changed_cells_are_those_whose_class_it_changed() {
                 let mut got = map.last_scan_changed().to_vec();
                 got.sort_unstable();
                 changed.sort_unstable();
-                prop_assert_eq!(got, changed);
                 let mut all = map.last_scan_cells().to_vec();
                 all.sort_unstable();
                 all.dedup();
                 prop_assert_eq!(all.len(), map.last_scan_cells().len());
+                prop_assert!(got.iter().all(|c| all.binary_search(c).is_ok()));
+                prop_assert_eq!(got, changed);
                 before = after;
                 if outcome.terminal || outcome.truncated {
                     break;
@@ -208,4 +211,18 @@ fn the_last_scans_changed_cells_are_those_whose_class_it_changed() {
             Ok(())
         })
         .unwrap();
+}
+
+#[test]
+fn without_tracking_every_scanned_cell_counts_as_changed() {
+    // An env without the frontier features does not sort the changed cells out: all the
+    // scan's cells stand for them (a superset, still right for Planner::update_cells).
+    let config = SimConfig::default();
+    let mut env = env_on(&config, builtin("obstacles"), 4);
+    for _ in 0..5 {
+        env.step([0.3, 0.2]).unwrap();
+        let map = env.occupancy();
+        assert!(!map.last_scan_cells().is_empty());
+        assert_eq!(map.last_scan_changed(), map.last_scan_cells());
+    }
 }
