@@ -70,7 +70,7 @@ impl Planner {
     pub fn nearest_frontier_sticky(&self, current: Option<usize>, margin_m: f64) -> Option<usize> {
         // The frontier with the least distance, the lowest index among equals; only finished
         // cells can be it (a cell a search stopped short of is farther than the margin).
-        debug_assert!(!self.open, "the sticky choice reads a whole search_near or search");
+        debug_assert!(self.visited_all, "the sticky choice reads a search_near or search");
         let mut nearest: Option<usize> = None;
         for &c in &self.visited {
             let c = c as usize;

@@ -92,19 +92,22 @@ fn push_runs(row: &[bool], x0: usize, y: usize, out: &mut Vec<Run>) {
 
 impl Planner {
     /// [`Planner::is_frontier`] of the inner cells `x0..x1` of inner row `y`, into `out`
-    /// (branch-free, so it vectorises).
+    /// (branch-free on bytes, so it vectorises: each count is capped at the threshold, which
+    /// keeps the sum in a byte and its test the same).
     fn frontier_row(&self, y: usize, x0: usize, x1: usize, out: &mut [bool]) {
+        const { assert!(5 * super::FRONTIER_MIN_UNKNOWN <= u8::MAX as u32, "five capped counts fit a byte") };
+        const MIN: u8 = super::FRONTIER_MIN_UNKNOWN as u8;
         let (w, n) = (self.width, x1 - x0);
         let a = y * w + x0;
-        // Equal-length windows of the row, its left, right, upper and lower neighbours.
+        // Equal-length windows of the row and of its left, right, upper and lower neighbours.
         let open = |at: usize| (&self.unknown[at..at + n], &self.occupied[at..at + n]);
         let unknown = &self.unknown[a..a + n];
         let (l, r, up, down) = (open(a - 1), open(a + 1), open(a - w), open(a + w));
         let (traversable, blacklisted, out) = (&self.traversable[a..a + n], &self.blacklisted[a..a + n], &mut out[..n]);
         for i in 0..n {
-            let side = |(u, o): (&[u8], &[bool])| u[i] as u32 * !o[i] as u32;
-            let sum = unknown[i] as u32 + side(l) + side(r) + side(up) + side(down);
-            out[i] = traversable[i] & !blacklisted[i] & (sum >= super::FRONTIER_MIN_UNKNOWN);
+            let side = |(u, o): (&[u8], &[bool])| if o[i] { 0 } else { u[i].min(MIN) };
+            let sum = unknown[i].min(MIN) + side(l) + side(r) + side(up) + side(down);
+            out[i] = traversable[i] & !blacklisted[i] & (sum >= MIN);
         }
     }
 
@@ -132,7 +135,7 @@ impl Planner {
         let mut touched = 0;
         // Bounded: every level pops something or ends with the search.
         while self.pending > 0 && !(touched == clusters && also.is_none_or(|k| self.dist[k] < self.level)) {
-            self.expand_level(|p, c| {
+            self.expand_level::<false>(|p, c| {
                 let k = g.label[c];
                 if k != NONE {
                     // Cells pop by distance: a cluster's first is its nearest, and among equals

@@ -119,8 +119,10 @@ pub struct Planner {
     dirty_xy: Vec<(u32, u32)>,
     dist: Vec<u32>,
     parent: Vec<u32>,
-    /// The cells the last search finished (popped with their final distance), in that order.
+    /// The cells the last search finished (popped with their final distance), in that order,
+    /// when `visited_all` (the searches that stop early and go on do not list them).
     visited: Vec<u32>,
+    visited_all: bool,
     buckets: [Vec<u32>; BUCKETS],
     start: usize,
     /// The search's next distance to finish (every cell nearer has its final distance) and
@@ -174,6 +176,7 @@ impl Planner {
             dist: vec![UNREACHED; n],
             parent: vec![u32::MAX; n],
             visited: Vec::with_capacity(n),
+            visited_all: false,
             buckets: Default::default(),
             start: 0,
             level: 0,

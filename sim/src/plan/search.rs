@@ -48,7 +48,7 @@ impl Planner {
             return;
         }
         while self.pending > 0 && self.dist[cell] >= self.level {
-            self.expand_level(|_, _| false);
+            self.expand_level::<false>(|_, _| false);
         }
         self.open = self.pending > 0;
     }
@@ -57,6 +57,7 @@ impl Planner {
     /// nothing reached).
     pub(super) fn begin(&mut self, from: &Point2<f64>) -> Option<usize> {
         self.open = false;
+        self.visited_all = false;
         self.level = 0;
         self.pending = 0;
         self.dist.fill(UNREACHED);
@@ -86,12 +87,13 @@ impl Planner {
     /// Dial's algorithm from `from` until `until`.
     fn dial(&mut self, from: &Point2<f64>, until: Until) -> Option<usize> {
         self.begin(from)?;
+        self.visited_all = true;
         // The distance of the first frontier reached (Until::NearFrontier).
         let mut frontier_d: Option<u32> = None;
         // Every cell enters a bucket at most 8 times (once per neighbour): bounded.
         while self.pending > 0 {
             let d = self.level;
-            let found = self.expand_level(|p, c| match until {
+            let found = self.expand_level::<true>(|p, c| match until {
                 Until::All => false,
                 Until::FirstFrontier => p.is_frontier(c),
                 Until::NearFrontier { .. } => {
@@ -116,11 +118,14 @@ impl Planner {
     }
 
     /// Pops every cell of distance `self.level` (those with a shorter one since are stale),
-    /// records it in `visited`, calls `on_pop(self, cell)` and relaxes its moves; then moves on
-    /// to the next level. Returns the cell at which `on_pop` said stop (the level left
-    /// unfinished), else `None`.
+    /// records it in `visited` (with `RECORD`), calls `on_pop(self, cell)` and relaxes its
+    /// moves; then moves on to the next level. Returns the cell at which `on_pop` said stop
+    /// (the level left unfinished), else `None`.
     #[inline(always)]
-    pub(super) fn expand_level(&mut self, mut on_pop: impl FnMut(&mut Self, usize) -> bool) -> Option<usize> {
+    pub(super) fn expand_level<const RECORD: bool>(
+        &mut self,
+        mut on_pop: impl FnMut(&mut Self, usize) -> bool,
+    ) -> Option<usize> {
         let d = self.level;
         let slot = d as usize % BUCKETS;
         // Pushes go to other slots (every move costs 1 to BUCKETS - 1), so the bucket can be
@@ -132,7 +137,9 @@ impl Planner {
             if self.dist[c] != d {
                 continue;
             }
-            self.visited.push(c as u32);
+            if RECORD {
+                self.visited.push(c as u32);
+            }
             if on_pop(self, c) {
                 self.buckets[slot] = bucket;
                 return Some(c);
@@ -226,7 +233,7 @@ impl Planner {
     /// (bounded: each round finishes one more distance; the search ends when nothing is left).
     pub fn settle(&mut self, cell: usize) {
         while self.open && self.dist[cell] >= self.level {
-            self.expand_level(|_, _| false);
+            self.expand_level::<false>(|_, _| false);
             self.open = self.pending > 0;
         }
     }
@@ -234,7 +241,7 @@ impl Planner {
     /// Finishes a search that stopped early: afterwards everything reads as after a full one.
     pub fn finish_search(&mut self) {
         while self.open {
-            self.expand_level(|_, _| false);
+            self.expand_level::<false>(|_, _| false);
             self.open = self.pending > 0;
         }
     }

@@ -318,8 +318,8 @@ fn update_and_search_equal_the_reference_on_partly_seen_rooms() {
 fn the_bounded_gain_choice_equals_the_full_search_and_walk() {
     // On partly seen rooms, with closed cells, a blacklist and starts beside walls (the escape
     // area) or off the grid: the same choice and the same goal distance as a full search and
-    // the cluster walk; settled on demand and finished, the same distances, parents and
-    // visiting order as the full search.
+    // the cluster walk; settled on demand and finished, the same distances and parents as the
+    // full search.
     let config = SimConfig::default();
     let source =
         MapSource::Procedural { config: config.world.procedural.clone(), resolution_m: config.world.resolution_m };
@@ -378,7 +378,6 @@ fn the_bounded_gain_choice_equals_the_full_search_and_walk() {
                     }
                     fast.finish_search();
                     assert_eq!(fast.dist, full.dist, "seed {seed} step {step} from {from}");
-                    assert_eq!(fast.visited, full.visited, "seed {seed} step {step} from {from}");
                     for &c in &reached {
                         assert_eq!(fast.parent[c], full.parent[c], "seed {seed} step {step} cell {c}");
                     }
