@@ -132,6 +132,11 @@ impl Planner {
             g.label = vec![NONE; self.len()];
         }
         let clusters = self.reached_clusters(start, &mut g);
+        self.gain = g;
+        self.reach_known = true;
+        // A cell out of the search's reach keeps no distance: nothing to wait for.
+        let also = also.filter(|&k| self.gain_reaches(k));
+        let mut g = std::mem::take(&mut self.gain);
         let mut touched = 0;
         // Bounded: every level pops something or ends with the search.
         while self.pending > 0 && !(touched == clusters && also.is_none_or(|k| self.dist[k] < self.level)) {
@@ -169,6 +174,19 @@ impl Planner {
         }
         self.gain = g;
         best.map(|(_, goal)| goal)
+    }
+
+    /// Whether the last gain choice's search can reach `cell` (its start, or a cell of a
+    /// reached run).
+    pub(super) fn gain_reaches(&self, cell: usize) -> bool {
+        let g = &self.gain;
+        let (x, y) = ((cell % self.width) as u32, cell / self.width);
+        if cell == self.start {
+            return true;
+        }
+        let rows = g.row_first[y] as usize..g.row_first[y + 1] as usize;
+        let r = rows.start + g.runs[rows.clone()].partition_point(|r| r.x1 <= x);
+        r < rows.end && g.runs[r].x0 <= x && g.reached[r]
     }
 
     /// The frontier clusters a full search from `start` reaches (8-connected reached frontier

@@ -132,6 +132,8 @@ pub struct Planner {
     /// Whether the last search stopped before the end and goes on when a read needs more
     /// ([`Planner::settle`]).
     open: bool,
+    /// Whether the gain choice's runs tell which cells the last search can reach.
+    reach_known: bool,
     /// Scratch of the cluster walk and the gain choice, kept so a warm step allocates nothing.
     scratch: ClusterScratch,
     /// Buffers of the bounded gain choice.
@@ -182,6 +184,7 @@ impl Planner {
             level: 0,
             pending: 0,
             open: false,
+            reach_known: false,
             scratch: ClusterScratch::default(),
             gain: gain::GainScratch::default(),
         }

@@ -57,6 +57,7 @@ impl Planner {
     /// nothing reached).
     pub(super) fn begin(&mut self, from: &Point2<f64>) -> Option<usize> {
         self.open = false;
+        self.reach_known = false;
         self.visited_all = false;
         self.level = 0;
         self.pending = 0;
@@ -224,15 +225,16 @@ impl Planner {
     }
 
     /// Whether `cell`'s distance (or its being unreached) is the full search's: always, unless
-    /// the last search stopped early and can go on ([`Planner::search_to`], the gain choice).
+    /// the last search stopped early and can go on ([`Planner::search_to`], the gain choice),
+    /// and then for the cells it finished and those the gain choice found out of reach.
     pub fn is_settled(&self, cell: usize) -> bool {
-        !self.open || self.dist[cell] < self.level
+        !self.open || self.dist[cell] < self.level || (self.reach_known && !self.gain_reaches(cell))
     }
 
     /// Goes on with a search that stopped early until `cell`'s distance is the full search's
     /// (bounded: each round finishes one more distance; the search ends when nothing is left).
     pub fn settle(&mut self, cell: usize) {
-        while self.open && self.dist[cell] >= self.level {
+        while !self.is_settled(cell) {
             self.expand_level::<false>(|_, _| false);
             self.open = self.pending > 0;
         }

@@ -357,7 +357,16 @@ fn the_bounded_gain_choice_equals_the_full_search_and_walk() {
                 full.search(&from, false);
                 let expected = full.gain_frontier(4.0, 32, 1.0);
                 let reached: Vec<usize> = (0..full.len()).filter(|&c| full.dist[c] != UNREACHED).collect();
-                let alsos = [None, Some(full.start), reached.last().copied(), reached.get(reached.len() / 2).copied()];
+                // Also out of reach (the search need not wait for it), in the middle of the
+                // unreached cells (an obstacle's inside, say).
+                let unreached: Vec<usize> = (0..full.len()).filter(|&c| full.dist[c] == UNREACHED).collect();
+                let alsos = [
+                    None,
+                    Some(full.start),
+                    reached.last().copied(),
+                    reached.get(reached.len() / 2).copied(),
+                    unreached.get(unreached.len() / 2).copied(),
+                ];
                 for also in alsos {
                     let got = fast.gain_choice(&from, also, 4.0, 32, 1.0);
                     assert_eq!(got, expected, "seed {seed} step {step} from {from}");
