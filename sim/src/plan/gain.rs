@@ -105,7 +105,7 @@ impl Planner {
         let (l, r, up, down) = (open(a - 1), open(a + 1), open(a - w), open(a + w));
         let (traversable, blacklisted, out) = (&self.traversable[a..a + n], &self.blacklisted[a..a + n], &mut out[..n]);
         for i in 0..n {
-            let side = |(u, o): (&[u8], &[bool])| if o[i] { 0 } else { u[i].min(MIN) };
+            let side = |(u, o): (&[u8], &[bool])| u[i].min(MIN) * !o[i] as u8;
             let sum = unknown[i].min(MIN) + side(l) + side(r) + side(up) + side(down);
             out[i] = traversable[i] & !blacklisted[i] & (sum >= MIN);
         }
