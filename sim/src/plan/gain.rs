@@ -140,16 +140,17 @@ impl Planner {
         let mut touched = 0;
         // Bounded: every level pops something or ends with the search.
         while self.pending > 0 && !(touched == clusters && also.is_none_or(|k| self.dist[k] < self.level)) {
-            self.expand_level::<false>(|p, c| {
+            let level = self.level;
+            self.expand_level::<false>(|_, c| {
                 let k = g.label[c];
                 if k != NONE {
-                    // Cells pop by distance: a cluster's first is its nearest, and among equals
-                    // the lowest index is its goal, as the full walk picks.
+                    // Cells pop by distance (this level's): a cluster's first is its nearest,
+                    // and among equals the lowest index is its goal, as the full walk picks.
                     let (d, goal) = &mut g.goals[k as usize];
                     if *d == UNREACHED {
-                        (*d, *goal) = (p.dist[c], c as u32);
+                        (*d, *goal) = (level, c as u32);
                         touched += 1;
-                    } else if *d == p.dist[c] && (c as u32) < *goal {
+                    } else if *d == level && (c as u32) < *goal {
                         *goal = c as u32;
                     }
                 }

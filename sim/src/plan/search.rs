@@ -119,13 +119,14 @@ impl Planner {
     }
 
     /// Pops every cell of distance `self.level` (those with a shorter one since are stale),
-    /// records it in `visited` (with `RECORD`), calls `on_pop(self, cell)` and relaxes its
+    /// records it in `visited` (with `RECORD`), calls `on_pop(self, cell)` (which cannot change
+    /// the planner, so the loop keeps its arrays at hand) and relaxes its
     /// moves; then moves on to the next level. Returns the cell at which `on_pop` said stop
     /// (the level left unfinished), else `None`.
     #[inline(always)]
     pub(super) fn expand_level<const RECORD: bool>(
         &mut self,
-        mut on_pop: impl FnMut(&mut Self, usize) -> bool,
+        mut on_pop: impl FnMut(&Self, usize) -> bool,
     ) -> Option<usize> {
         let d = self.level;
         let slot = d as usize % BUCKETS;
@@ -141,7 +142,7 @@ impl Planner {
             if RECORD {
                 self.visited.push(c as u32);
             }
-            if on_pop(self, c) {
+            if on_pop(&*self, c) {
                 self.buckets[slot] = bucket;
                 return Some(c);
             }
