@@ -126,7 +126,7 @@ impl Planner {
         offset_m: f64,
     ) -> Option<usize> {
         self.prepare_rays(range_m, rays);
-        let start = self.begin(from)?;
+        let start = self.resume_or_begin(from)?;
         let mut g = std::mem::take(&mut self.gain);
         if g.label.len() != self.len() {
             g.label = vec![NONE; self.len()];
@@ -138,6 +138,21 @@ impl Planner {
         let also = also.filter(|&k| self.gain_reaches(k));
         let mut g = std::mem::take(&mut self.gain);
         let mut touched = 0;
+        // Going on with the last search: the cells it finished give their clusters' goals.
+        if self.level > 0 {
+            for i in 0..g.fruns.len() {
+                let r = g.fruns[i];
+                let row = r.y as usize * self.width;
+                for c in row + r.x0 as usize..row + r.x1 as usize {
+                    let d = self.dist[c];
+                    if d < self.level {
+                        let goal = &mut g.goals[g.label[c] as usize];
+                        touched += (goal.0 == UNREACHED) as usize;
+                        *goal = (*goal).min((d, c as u32));
+                    }
+                }
+            }
+        }
         // Bounded: every level pops something or ends with the search.
         while self.pending > 0 && !(touched == clusters && also.is_none_or(|k| self.dist[k] < self.level)) {
             let level = self.level;

@@ -8,6 +8,7 @@ impl Planner {
     /// Rebuilds the coarse grid from `map` (one pass over its cells). Keeps the blacklist.
     pub fn update(&mut self, map: &OccupancyMap) {
         debug_assert!(map.width() == self.fine_width && map.height() == self.fine_height);
+        self.grid_changed = true;
         self.occupied.fill(false);
         self.unknown.fill(0);
         let f = self.factor;
@@ -101,6 +102,7 @@ impl Planner {
             self.unknown[c] = unknown;
         }
         self.dirty_cells.truncate(changed);
+        self.grid_changed |= changed > 0;
         self.dirty_xy.truncate(changed);
         let (w, h) = (self.width as i64, self.height as i64);
         for i in 0..self.dirty_xy.len() {
@@ -123,6 +125,7 @@ impl Planner {
     pub fn clear_blacklist(&mut self) {
         self.blacklisted.fill(false);
         self.closed.fill(false);
+        self.grid_changed = true;
     }
 
     /// Closes the first `metres` of `path` beyond its first cell (where the robot stands) for the
@@ -140,6 +143,7 @@ impl Planner {
             }
             self.closed[c] = true;
             self.traversable[c] = false;
+            self.grid_changed = true;
         }
     }
 

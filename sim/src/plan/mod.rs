@@ -134,6 +134,11 @@ pub struct Planner {
     open: bool,
     /// Whether the gain choice's runs tell which cells the last search can reach.
     reach_known: bool,
+    /// Whether the search state is the first part of the full search from `start` over
+    /// `passable`, stopped at the end of a distance, and whether the traversable, occupied or
+    /// closed cells changed since that search began ([`Planner::resume_or_begin`]).
+    prefix: bool,
+    grid_changed: bool,
     /// Scratch of the cluster walk and the gain choice, kept so a warm step allocates nothing.
     scratch: ClusterScratch,
     /// Buffers of the bounded gain choice.
@@ -185,6 +190,8 @@ impl Planner {
             pending: 0,
             open: false,
             reach_known: false,
+            prefix: false,
+            grid_changed: true,
             scratch: ClusterScratch::default(),
             gain: gain::GainScratch::default(),
         }

@@ -44,7 +44,7 @@ impl Planner {
     /// read needs more ([`Planner::settle`]): every distance, parent and path read afterwards
     /// is the full search's. The gain choice's kept goal needs no more.
     pub fn search_to(&mut self, from: &Point2<f64>, cell: usize) {
-        if self.begin(from).is_none() {
+        if self.resume_or_begin(from).is_none() {
             return;
         }
         while self.pending > 0 && self.dist[cell] >= self.level {
@@ -53,9 +53,23 @@ impl Planner {
         self.open = self.pending > 0;
     }
 
+    /// [`Planner::begin`], unless the last search can go on as this one: it started in
+    /// `from`'s cell, stopped at the end of a distance, and the grid's traversable, occupied
+    /// and closed cells are as it found them (so its passable cells, distances, parents and
+    /// buckets are the first part of the same full search). Then nothing is searched again.
+    pub(super) fn resume_or_begin(&mut self, from: &Point2<f64>) -> Option<usize> {
+        if self.prefix && !self.grid_changed && self.cell_of(from) == Some(self.start) {
+            self.visited_all = false;
+            return Some(self.start);
+        }
+        self.begin(from)
+    }
+
     /// Resets the search state and seeds it at `from`'s cell (`None` outside the grid, with
     /// nothing reached).
     pub(super) fn begin(&mut self, from: &Point2<f64>) -> Option<usize> {
+        self.prefix = false;
+        self.grid_changed = false;
         self.open = false;
         self.reach_known = false;
         self.visited_all = false;
@@ -82,6 +96,7 @@ impl Planner {
         self.parent[start] = start as u32;
         self.buckets[0].push(start as u32);
         self.pending = 1;
+        self.prefix = true;
         Some(start)
     }
 
@@ -105,6 +120,8 @@ impl Planner {
                 }
             });
             if found.is_some() {
+                // Stopped inside a distance, before relaxing the cell found.
+                self.prefix = false;
                 return found;
             }
             // Every cell at distance d or less now has its final distance (pushes during level

@@ -370,7 +370,8 @@ fn the_bounded_gain_choice_equals_the_full_search_and_walk() {
                 for also in alsos {
                     let got = fast.gain_choice(&from, also, 4.0, 32, 1.0);
                     assert_eq!(got, expected, "seed {seed} step {step} from {from}");
-                    early += fast.open as usize;
+                    // The first of each start's calls searches afresh (the others go on).
+                    early += (also.is_none() && fast.open) as usize;
                     for c in got.into_iter().chain(also) {
                         assert!(fast.is_settled(c));
                         assert_eq!(fast.distance_m(c), full.distance_m(c), "seed {seed} step {step}");
@@ -408,5 +409,67 @@ fn the_bounded_gain_choice_equals_the_full_search_and_walk() {
     }
     assert!(compared > 300, "too few choices compared: {compared}");
     eprintln!("{early} of {compared} stopped early");
-    assert!(early > compared / 4, "the search rarely stopped early: {early} of {compared}");
+    assert!(early > compared / 20, "the search rarely stopped early: {early} of {compared}");
+}
+
+#[test]
+fn going_on_from_the_last_search_equals_searching_afresh() {
+    // The features' use: the grid updated from each scan's changed cells, a gain choice or a
+    // kept goal's search every step. Where the robot stays in its cell over an unchanged grid
+    // the search goes on from the last one: the same choice, distances, paths and (finished)
+    // distances and parents as a planner that searches afresh.
+    let mut config = SimConfig::default();
+    config.observation.frontier = true;
+    let source =
+        MapSource::Procedural { config: config.world.procedural.clone(), resolution_m: config.world.resolution_m };
+    let (mut steps, mut resumed) = (0, 0);
+    for seed in 1..=10u64 {
+        let mut env = Env::new(&config, source.clone()).unwrap();
+        env.reset(seed, &Start::Random).unwrap();
+        let mut planner = Planner::new(&env.world().truth, 0.2);
+        planner.update(env.occupancy());
+        let mut goal = None;
+        for step in 0..150u64 {
+            // Runs of turns on the spot (the same cell, step after step) between drives.
+            let action = if (step / 6) % 2 == 0 { [0.0, 0.4] } else { [0.3, -0.2] };
+            env.step(action).unwrap();
+            if env.episode().end.is_some() {
+                break;
+            }
+            planner.update_cells(env.occupancy(), env.occupancy().last_scan_changed());
+            let at = Point2::from(env.pose().translation.vector);
+            resumed +=
+                (planner.prefix && !planner.grid_changed && planner.cell_of(&at) == Some(planner.start)) as usize;
+            let mut fresh = planner.clone();
+            fresh.prefix = false;
+            let keep = goal.filter(|&g| step % 3 != 0 && planner.is_frontier(g));
+            let (a, b) = match keep {
+                Some(k) => {
+                    planner.search_to(&at, k);
+                    fresh.search_to(&at, k);
+                    (Some(k), Some(k))
+                }
+                None => (planner.gain_choice(&at, goal, 4.0, 32, 1.0), fresh.gain_choice(&at, goal, 4.0, 32, 1.0)),
+            };
+            assert_eq!(a, b, "seed {seed} step {step}");
+            for c in a.into_iter().chain(goal) {
+                assert_eq!(planner.distance_m(c), fresh.distance_m(c), "seed {seed} step {step}");
+                let (mut pa, mut pb) = (Vec::new(), Vec::new());
+                planner.path_to(c, &mut pa);
+                fresh.path_to(c, &mut pb);
+                assert_eq!(pa, pb, "seed {seed} step {step}");
+            }
+            if step % 10 == 0 {
+                let mut finished = planner.clone();
+                finished.finish_search();
+                fresh.finish_search();
+                assert_eq!(finished.dist, fresh.dist, "seed {seed} step {step}");
+                let reached = (0..fresh.len()).filter(|&c| fresh.dist[c] != UNREACHED);
+                assert!(reached.into_iter().all(|c| finished.parent[c] == fresh.parent[c]), "seed {seed} step {step}");
+            }
+            goal = a;
+            steps += 1;
+        }
+    }
+    assert!(steps > 300 && resumed > steps / 5, "{resumed} of {steps} steps went on from the last search");
 }
