@@ -102,11 +102,14 @@ impl Planner {
             self.unknown[c] = unknown;
         }
         self.dirty_cells.truncate(changed);
-        self.grid_changed |= changed > 0;
         self.dirty_xy.truncate(changed);
         let (w, h) = (self.width as i64, self.height as i64);
+        // The last search's passable cells change with a traversable cell, or with an occupied
+        // one in its start's escape area.
+        let (sx, sy) = ((self.start % self.width) as i64, (self.start / self.width) as i64);
         for i in 0..self.dirty_xy.len() {
             let (cx, cy) = (self.dirty_xy[i].0 as i64, self.dirty_xy[i].1 as i64);
+            self.grid_changed |= (cx - sx).abs() <= super::ESCAPE_RADIUS && (cy - sy).abs() <= super::ESCAPE_RADIUS;
             for y in (cy - 1).max(0)..=(cy + 1).min(h - 1) {
                 for x in (cx - 1).max(0)..=(cx + 1).min(w - 1) {
                     let blocked = x == 0
@@ -115,7 +118,9 @@ impl Planner {
                         || y + 1 == h
                         || (-1..=1).any(|dy| (-1..=1).any(|dx| self.occupied[((y + dy) * w + x + dx) as usize]));
                     let n = (y * w + x) as usize;
-                    self.traversable[n] = !blocked && !self.closed[n];
+                    let traversable = !blocked && !self.closed[n];
+                    self.grid_changed |= self.traversable[n] != traversable;
+                    self.traversable[n] = traversable;
                 }
             }
         }

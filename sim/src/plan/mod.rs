@@ -135,8 +135,9 @@ pub struct Planner {
     /// Whether the gain choice's runs tell which cells the last search can reach.
     reach_known: bool,
     /// Whether the search state is the first part of the full search from `start` over
-    /// `passable`, stopped at the end of a distance, and whether the traversable, occupied or
-    /// closed cells changed since that search began ([`Planner::resume_or_begin`]).
+    /// `passable`, stopped at the end of a distance, and whether the grid may have changed
+    /// `passable` since that search began (a traversable cell, or an occupied or closed one
+    /// near `start`; [`Planner::resume_or_begin`]).
     prefix: bool,
     grid_changed: bool,
     /// Scratch of the cluster walk and the gain choice, kept so a warm step allocates nothing.

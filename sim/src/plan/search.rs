@@ -54,9 +54,10 @@ impl Planner {
     }
 
     /// [`Planner::begin`], unless the last search can go on as this one: it started in
-    /// `from`'s cell, stopped at the end of a distance, and the grid's traversable, occupied
-    /// and closed cells are as it found them (so its passable cells, distances, parents and
-    /// buckets are the first part of the same full search). Then nothing is searched again.
+    /// `from`'s cell, stopped at the end of a distance, and the grid has not changed its
+    /// passable cells (traversable ones, and occupied or closed ones in the escape area), so
+    /// its distances, parents and buckets are the first part of the same full search. Then
+    /// nothing is searched again.
     pub(super) fn resume_or_begin(&mut self, from: &Point2<f64>) -> Option<usize> {
         if self.prefix && !self.grid_changed && self.cell_of(from) == Some(self.start) {
             self.visited_all = false;
