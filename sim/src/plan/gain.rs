@@ -259,21 +259,28 @@ impl Planner {
         g.frontier.resize(w, false);
         for y in 0..h {
             g.frow_first.push(g.fruns.len() as u32);
-            if y == 0 || y + 1 == h {
+            let runs = g.row_first[y] as usize..g.row_first[y + 1] as usize;
+            if y == 0 || y + 1 == h || w < 3 || !g.reached[runs.clone()].contains(&true) {
                 continue;
             }
-            for r in g.row_first[y] as usize..g.row_first[y + 1] as usize {
-                if !g.reached[r] {
-                    continue;
+            // The row's frontier cells in one pass, then its runs of them that lie in reached
+            // passable runs (each lies in one: frontier cells are passable).
+            self.frontier_row(y, 1, w - 1, &mut g.frontier[1..w - 1]);
+            let first = g.fruns.len();
+            push_runs(&g.frontier[1..w - 1], 1, y, &mut g.fruns);
+            let (mut kept, mut r) = (first, runs.start);
+            for i in first..g.fruns.len() {
+                let f = g.fruns[i];
+                while g.runs[r].x1 <= f.x0 {
+                    r += 1;
                 }
-                let run = g.runs[r];
-                let (x0, x1) = ((run.x0 as usize).max(1), (run.x1 as usize).min(w - 1));
-                if x0 >= x1 {
-                    continue;
+                debug_assert!(r < runs.end && g.runs[r].x0 <= f.x0 && f.x1 <= g.runs[r].x1);
+                if g.reached[r] {
+                    g.fruns[kept] = f;
+                    kept += 1;
                 }
-                self.frontier_row(y, x0, x1, &mut g.frontier[x0..x1]);
-                push_runs(&g.frontier[x0..x1], x0, y, &mut g.fruns);
             }
+            g.fruns.truncate(kept);
         }
         g.frow_first.push(g.fruns.len() as u32);
         // 8-connected runs of neighbouring rows are one cluster: [a0, a1) and [b0, b1) touch
