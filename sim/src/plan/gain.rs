@@ -154,7 +154,7 @@ impl Planner {
             }
         }
         // Bounded: every level pops something or ends with the search.
-        while self.pending > 0 && !(touched == clusters && also.is_none_or(|k| self.dist[k] < self.level)) {
+        while self.pending > 0 && !(touched == clusters && also.is_none_or(|k| self.dist[k] <= self.level)) {
             let level = self.level;
             self.expand_level::<false>(|_, c| {
                 let k = g.label[c];

@@ -125,8 +125,9 @@ pub struct Planner {
     visited_all: bool,
     buckets: [Vec<u32>; BUCKETS],
     start: usize,
-    /// The search's next distance to finish (every cell nearer has its final distance) and
-    /// the bucket entries left.
+    /// The search's next distance to finish and the bucket entries left. Every cell at this
+    /// distance or nearer has its final distance and parent: the cells nearer have made their
+    /// moves, and a move from a cell not yet finished costs 5 or more.
     level: u32,
     pending: usize,
     /// Whether the last search stopped before the end and goes on when a read needs more

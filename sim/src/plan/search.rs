@@ -47,7 +47,7 @@ impl Planner {
         if self.resume_or_begin(from).is_none() {
             return;
         }
-        while self.pending > 0 && self.dist[cell] >= self.level {
+        while self.pending > 0 && self.dist[cell] > self.level {
             self.expand_level::<false>(|_, _| false);
         }
         self.open = self.pending > 0;
@@ -245,9 +245,10 @@ impl Planner {
 
     /// Whether `cell`'s distance (or its being unreached) is the full search's: always, unless
     /// the last search stopped early and can go on ([`Planner::search_to`], the gain choice),
-    /// and then for the cells it finished and those the gain choice found out of reach.
+    /// and then for the cells at its next distance or nearer and those the gain choice found
+    /// out of reach.
     pub fn is_settled(&self, cell: usize) -> bool {
-        !self.open || self.dist[cell] < self.level || (self.reach_known && !self.gain_reaches(cell))
+        !self.open || self.dist[cell] <= self.level || (self.reach_known && !self.gain_reaches(cell))
     }
 
     /// Goes on with a search that stopped early until `cell`'s distance is the full search's
