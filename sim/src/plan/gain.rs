@@ -131,7 +131,7 @@ impl Planner {
         if g.label.len() != self.len() {
             g.label = vec![NONE; self.len()];
         }
-        let clusters = self.reached_clusters(start, &mut g);
+        let clusters = self.reached_clusters(start, self.reach_known, &mut g);
         self.gain = g;
         self.reach_known = true;
         // A cell out of the search's reach keeps no distance: nothing to wait for.
@@ -206,50 +206,13 @@ impl Planner {
     }
 
     /// The frontier clusters a full search from `start` reaches (8-connected reached frontier
-    /// cells), from the passable runs: labels their cells in `g.label` and returns how many.
-    #[inline(never)]
-    fn reached_clusters(&self, start: usize, g: &mut GainScratch) -> usize {
+    /// cells), from the passable runs (and which of them the search reaches, unless
+    /// `reach_known`: kept from a gain choice of the same search): labels their cells in
+    /// `g.label` and returns how many.
+    fn reached_clusters(&self, start: usize, reach_known: bool, g: &mut GainScratch) -> usize {
         let (w, h) = (self.width, self.height);
-        g.runs.clear();
-        g.row_first.clear();
-        for y in 0..h {
-            g.row_first.push(g.runs.len() as u32);
-            push_runs(&self.passable[y * w..(y + 1) * w], 0, y, &mut g.runs);
-        }
-        g.row_first.push(g.runs.len() as u32);
-        // The search reaches the start and the 4-connected passable cells around its passable
-        // 4-neighbours (a diagonal move needs both cells beside it passable: no other way on).
-        g.reached.clear();
-        g.reached.resize(g.runs.len(), false);
-        g.queue.clear();
-        let (sx, sy) = (start % w, start / w);
-        for (x, y) in [(sx, sy), (sx.wrapping_sub(1), sy), (sx + 1, sy), (sx, sy.wrapping_sub(1)), (sx, sy + 1)] {
-            if x < w && y < h && self.passable[y * w + x] {
-                let rows = g.row_first[y] as usize..g.row_first[y + 1] as usize;
-                let r = rows.start + g.runs[rows].partition_point(|r| r.x1 as usize <= x);
-                if !g.reached[r] {
-                    g.reached[r] = true;
-                    g.queue.push(r as u32);
-                }
-            }
-        }
-        // Each run is queued once.
-        while let Some(r) = g.queue.pop() {
-            let run = g.runs[r as usize];
-            for ny in [run.y.wrapping_sub(1), run.y + 1] {
-                if ny as usize >= h {
-                    continue;
-                }
-                let rows = g.row_first[ny as usize] as usize..g.row_first[ny as usize + 1] as usize;
-                let mut q = rows.start + g.runs[rows.clone()].partition_point(|o| o.x1 <= run.x0);
-                while q < rows.end && g.runs[q].x0 < run.x1 {
-                    if !g.reached[q] {
-                        g.reached[q] = true;
-                        g.queue.push(q as u32);
-                    }
-                    q += 1;
-                }
-            }
+        if !reach_known {
+            self.reached_runs(start, g);
         }
         // Frontier cells are traversable, so passable: all reached ones lie in reached runs.
         // Traversable cells are never on the grid's edge: only inner rows and columns count.
@@ -317,5 +280,51 @@ impl Planner {
             g.label[row + r.x0 as usize..row + r.x1 as usize].fill(k);
         }
         g.goals.len()
+    }
+
+    /// Cuts the passable cells into runs and marks those a search from `start` reaches.
+    fn reached_runs(&self, start: usize, g: &mut GainScratch) {
+        let (w, h) = (self.width, self.height);
+        g.runs.clear();
+        g.row_first.clear();
+        for y in 0..h {
+            g.row_first.push(g.runs.len() as u32);
+            push_runs(&self.passable[y * w..(y + 1) * w], 0, y, &mut g.runs);
+        }
+        g.row_first.push(g.runs.len() as u32);
+        // The search reaches the start and the 4-connected passable cells around its passable
+        // 4-neighbours (a diagonal move needs both cells beside it passable: no other way on).
+        g.reached.clear();
+        g.reached.resize(g.runs.len(), false);
+        g.queue.clear();
+        let (sx, sy) = (start % w, start / w);
+        for (x, y) in [(sx, sy), (sx.wrapping_sub(1), sy), (sx + 1, sy), (sx, sy.wrapping_sub(1)), (sx, sy + 1)] {
+            if x < w && y < h && self.passable[y * w + x] {
+                let rows = g.row_first[y] as usize..g.row_first[y + 1] as usize;
+                let r = rows.start + g.runs[rows].partition_point(|r| r.x1 as usize <= x);
+                if !g.reached[r] {
+                    g.reached[r] = true;
+                    g.queue.push(r as u32);
+                }
+            }
+        }
+        // Each run is queued once.
+        while let Some(r) = g.queue.pop() {
+            let run = g.runs[r as usize];
+            for ny in [run.y.wrapping_sub(1), run.y + 1] {
+                if ny as usize >= h {
+                    continue;
+                }
+                let rows = g.row_first[ny as usize] as usize..g.row_first[ny as usize + 1] as usize;
+                let mut q = rows.start + g.runs[rows.clone()].partition_point(|o| o.x1 <= run.x0);
+                while q < rows.end && g.runs[q].x0 < run.x1 {
+                    if !g.reached[q] {
+                        g.reached[q] = true;
+                        g.queue.push(q as u32);
+                    }
+                    q += 1;
+                }
+            }
+        }
     }
 }
