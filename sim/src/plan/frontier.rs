@@ -42,7 +42,7 @@ pub(super) struct ClusterScratch {
     /// For `(range_m bits, rays)`: every ray's cells as offsets from the scanning cell, the
     /// rays one after another, `ray_ends[k]` past ray k's last.
     key: Option<(u64, usize)>,
-    ray_cells: Vec<(i32, i32)>,
+    pub(super) ray_cells: Vec<(i32, i32)>,
     ray_ends: Vec<usize>,
 }
 

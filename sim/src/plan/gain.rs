@@ -5,7 +5,7 @@
 //! [`Planner::search`] then [`Planner::gain_frontier`]'s, bit for bit; the search is left open
 //! and goes on where a later read needs more ([`Planner::settle`]).
 
-use super::{Planner, UNREACHED};
+use super::{Planner, DIAGONAL, ORTHOGONAL, UNREACHED};
 use nalgebra::Point2;
 
 /// No cluster (a cell's label) / no cell yet (a cluster's goal).
@@ -36,8 +36,13 @@ pub(super) struct GainScratch {
     /// Union-find over `fruns` (8-connected runs are one cluster), and each root's cluster.
     union: Vec<u32>,
     cluster_of_root: Vec<u32>,
-    /// Per cluster, in the order of its lowest cell: (distance, cell) of its goal so far.
-    goals: Vec<(u32, u32)>,
+    /// Per cluster, in the order of its lowest cell: (distance, cell) of its goal so far, its
+    /// bounding box (x0, y0, x1, y1, inclusive), and its value once its goal is final.
+    pub(super) goals: Vec<(u32, u32)>,
+    boxes: Vec<[u32; 4]>,
+    values: Vec<f64>,
+    /// The clusters first reached in the level being worked off.
+    new: Vec<u32>,
     /// Per cell: the cluster of a reached frontier cell, else `NONE` (all `NONE` between calls).
     label: Vec<u32>,
 }
@@ -138,6 +143,7 @@ impl Planner {
         let also = also.filter(|&k| self.gain_reaches(k));
         let mut g = std::mem::take(&mut self.gain);
         let mut touched = 0;
+        g.new.clear();
         // Going on with the last search: the cells it finished give their clusters' goals.
         if self.level > 0 {
             for i in 0..g.fruns.len() {
@@ -146,15 +152,70 @@ impl Planner {
                 for c in row + r.x0 as usize..row + r.x1 as usize {
                     let d = self.dist[c];
                     if d < self.level {
-                        let goal = &mut g.goals[g.label[c] as usize];
-                        touched += (goal.0 == UNREACHED) as usize;
+                        let k = g.label[c];
+                        let goal = &mut g.goals[k as usize];
+                        if goal.0 == UNREACHED {
+                            touched += 1;
+                            g.new.push(k);
+                        }
                         *goal = (*goal).min((d, c as u32));
                     }
                 }
             }
         }
+        // A cluster not reached yet has its goal at the next level or farther, and at least as
+        // far as its bounding box in free space: below the best value so far by the value's own
+        // (monotone) float formula with the largest scan there can be, it cannot win or tie,
+        // and the search need not reach it. `bound` is the nearest distance at which none can;
+        // `near` counts the clusters not reached whose box is nearer than that.
+        let (sx, sy) = ((start % self.width) as u32, (start / self.width) as u32);
+        let box_distance = |b: &[u32; 4]| {
+            let (dx, dy) = (
+                b[0].saturating_sub(sx).max(sx.saturating_sub(b[2])),
+                b[1].saturating_sub(sy).max(sy.saturating_sub(b[3])),
+            );
+            ORTHOGONAL * dx.max(dy) + (DIAGONAL - ORTHOGONAL) * dx.min(dy)
+        };
+        let most = self.scratch.ray_cells.len() as f64 * (self.factor * self.factor) as f64 + 1.0;
+        let cell_m = self.cell_m;
+        let value_at = |d: u32| most / (d as f64 / ORTHOGONAL as f64 * cell_m + offset_m);
+        let (mut best, mut bound, mut near) = (f64::NEG_INFINITY, u32::MAX, clusters);
+        g.values.clear();
+        g.values.resize(clusters, f64::NEG_INFINITY);
         // Bounded: every level pops something or ends with the search.
-        while self.pending > 0 && !(touched == clusters && also.is_none_or(|k| self.dist[k] <= self.level)) {
+        loop {
+            // The clusters first reached in the last level have their goals: their values.
+            let mut raised = false;
+            for i in 0..g.new.len() {
+                let k = g.new[i] as usize;
+                let goal = g.goals[k].1 as usize;
+                let gain = self.scan_unknown(goal, &self.scratch) as f64 + 1.0;
+                let value = gain / (self.distance_m(goal).unwrap_or(f64::INFINITY) + offset_m);
+                g.values[k] = value;
+                if value > best {
+                    (best, raised) = (value, true);
+                }
+                near -= (box_distance(&g.boxes[k]) < bound) as usize;
+            }
+            g.new.clear();
+            if raised {
+                // The least distance whose bound is below the best (value_at does not rise).
+                let guess = ((most / best - offset_m) / cell_m * ORTHOGONAL as f64).max(0.0);
+                let mut d = if guess < (u32::MAX / 2) as f64 { guess as u32 } else { u32::MAX / 2 };
+                while d < u32::MAX / 2 && value_at(d) >= best {
+                    d += 1;
+                }
+                while d > 0 && value_at(d - 1) < best {
+                    d -= 1;
+                }
+                bound = d;
+                near =
+                    (0..clusters).filter(|&k| g.goals[k].0 == UNREACHED && box_distance(&g.boxes[k]) < bound).count();
+            }
+            let out_of_play = touched == clusters || self.level >= bound || near == 0;
+            if self.pending == 0 || (out_of_play && also.is_none_or(|k| self.dist[k] <= self.level)) {
+                break;
+            }
             let level = self.level;
             self.expand_level::<false>(|_, c| {
                 let k = g.label[c];
@@ -165,6 +226,7 @@ impl Planner {
                     if *d == UNREACHED {
                         (*d, *goal) = (level, c as u32);
                         touched += 1;
+                        g.new.push(k);
                     } else if *d == level && (c as u32) < *goal {
                         *goal = c as u32;
                     }
@@ -178,18 +240,16 @@ impl Planner {
             let row = r.y as usize * self.width;
             g.label[row + r.x0 as usize..row + r.x1 as usize].fill(NONE);
         }
-        // As gain_frontier: the clusters in the order of their lowest cell, the first of equals.
-        let mut best: Option<(f64, usize)> = None;
-        for &(_, goal) in &g.goals {
-            let goal = goal as usize;
-            let gain = self.scan_unknown(goal, &self.scratch) as f64 + 1.0;
-            let value = gain / (self.distance_m(goal).unwrap_or(f64::INFINITY) + offset_m);
-            if best.is_none_or(|(b, _)| value > b) {
-                best = Some((value, goal));
+        // As gain_frontier: the clusters in the order of their lowest cell, the first of equals
+        // (those never reached are below the best).
+        let mut choice: Option<(f64, usize)> = None;
+        for (k, &(_, goal)) in g.goals.iter().enumerate() {
+            if goal != NONE && choice.is_none_or(|(b, _)| g.values[k] > b) {
+                choice = Some((g.values[k], goal as usize));
             }
         }
         self.gain = g;
-        best.map(|(_, goal)| goal)
+        choice.map(|(_, goal)| goal)
     }
 
     /// Whether the last gain choice's search can reach `cell` (its start, or a cell of a
@@ -269,13 +329,18 @@ impl Planner {
         g.cluster_of_root.clear();
         g.cluster_of_root.resize(g.fruns.len(), NONE);
         g.goals.clear();
+        g.boxes.clear();
         for i in 0..g.fruns.len() {
             let root = g.find(i as u32) as usize;
+            let r = g.fruns[i];
             if g.cluster_of_root[root] == NONE {
                 g.cluster_of_root[root] = g.goals.len() as u32;
                 g.goals.push((UNREACHED, NONE));
+                g.boxes.push([r.x0, r.y, r.x1 - 1, r.y]);
             }
-            let (k, r) = (g.cluster_of_root[root], g.fruns[i]);
+            let k = g.cluster_of_root[root];
+            let b = &mut g.boxes[k as usize];
+            *b = [b[0].min(r.x0), b[1].min(r.y), b[2].max(r.x1 - 1), b[3].max(r.y)];
             let row = r.y as usize * w;
             g.label[row + r.x0 as usize..row + r.x1 as usize].fill(k);
         }

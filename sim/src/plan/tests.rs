@@ -318,12 +318,12 @@ fn update_and_search_equal_the_reference_on_partly_seen_rooms() {
 fn the_bounded_gain_choice_equals_the_full_search_and_walk() {
     // On partly seen rooms, with closed cells, a blacklist and starts beside walls (the escape
     // area) or off the grid: the same choice and the same goal distance as a full search and
-    // the cluster walk; settled on demand and finished, the same distances and parents as the
-    // full search.
+    // the cluster walk (also where clusters too far to win were left unreached); settled on
+    // demand and finished, the same distances and parents as the full search.
     let config = SimConfig::default();
     let source =
         MapSource::Procedural { config: config.world.procedural.clone(), resolution_m: config.world.resolution_m };
-    let (mut compared, mut early) = (0, 0);
+    let (mut compared, mut early, mut left_out) = (0, 0, 0);
     for seed in 1..=8u64 {
         let mut env = Env::new(&config, source.clone()).unwrap();
         env.reset(seed, &Start::Random).unwrap();
@@ -372,6 +372,8 @@ fn the_bounded_gain_choice_equals_the_full_search_and_walk() {
                     assert_eq!(got, expected, "seed {seed} step {step} from {from}");
                     // The first of each start's calls searches afresh (the others go on).
                     early += (also.is_none() && fast.open) as usize;
+                    // Clusters left unreached: they could not have beaten the choice.
+                    left_out += fast.gain.goals.iter().any(|g| g.0 == UNREACHED) as usize;
                     for c in got.into_iter().chain(also) {
                         assert!(fast.is_settled(c));
                         assert_eq!(fast.distance_m(c), full.distance_m(c), "seed {seed} step {step}");
@@ -410,6 +412,8 @@ fn the_bounded_gain_choice_equals_the_full_search_and_walk() {
     assert!(compared > 300, "too few choices compared: {compared}");
     eprintln!("{early} of {compared} stopped early");
     assert!(early > compared / 20, "the search rarely stopped early: {early} of {compared}");
+    assert!(left_out > 10, "the bound rarely left a cluster out: {left_out} of {compared}");
+    eprintln!("left out {left_out} of {compared}");
 }
 
 #[test]
