@@ -198,17 +198,24 @@ impl Planner {
                 near -= (box_distance(&g.boxes[k]) < bound) as usize;
             }
             g.new.clear();
-            if raised {
-                // The least distance whose bound is below the best (value_at does not rise).
-                let guess = ((most / best - offset_m) / cell_m * ORTHOGONAL as f64).max(0.0);
-                let mut d = if guess < (u32::MAX / 2) as f64 { guess as u32 } else { u32::MAX / 2 };
-                while d < u32::MAX / 2 && value_at(d) >= best {
-                    d += 1;
-                }
-                while d > 0 && value_at(d - 1) < best {
+            if raised && offset_m > 0.0 && offset_m.is_finite() {
+                // The least distance whose bound is below the best (value_at does not rise),
+                // a few steps from the formula's inverse; a larger one where those do not
+                // reach it (still a bound), none where no distance was found.
+                let guess = ((most / best - offset_m) / cell_m * ORTHOGONAL as f64).clamp(0.0, (u32::MAX / 2) as f64);
+                let mut d = guess as u32;
+                let found = (0..64).any(|_| {
+                    let below = value_at(d) < best;
+                    d += !below as u32;
+                    below
+                });
+                for _ in 0..64 {
+                    if d == 0 || value_at(d - 1) >= best {
+                        break;
+                    }
                     d -= 1;
                 }
-                bound = d;
+                bound = if found { d } else { u32::MAX };
                 near =
                     (0..clusters).filter(|&k| g.goals[k].0 == UNREACHED && box_distance(&g.boxes[k]) < bound).count();
             }
