@@ -36,10 +36,11 @@ pub(super) struct GainScratch {
     /// Union-find over `fruns` (8-connected runs are one cluster), and each root's cluster.
     union: Vec<u32>,
     cluster_of_root: Vec<u32>,
-    /// Per cluster, in the order of its lowest cell: (distance, cell) of its goal so far, its
-    /// bounding box (x0, y0, x1, y1, inclusive), and its value once its goal is final.
+    /// Per cluster, in the order of its lowest cell: (distance, cell) of its goal so far, the
+    /// free-space chamfer distance from the start to its nearest cell (no path is shorter),
+    /// and its value once its goal is final.
     pub(super) goals: Vec<(u32, u32)>,
-    boxes: Vec<[u32; 4]>,
+    apart: Vec<u32>,
     values: Vec<f64>,
     /// The clusters first reached in the level being worked off.
     new: Vec<u32>,
@@ -163,19 +164,11 @@ impl Planner {
                 }
             }
         }
-        // A cluster not reached yet has its goal at the next level or farther, and at least as
-        // far as its bounding box in free space: below the best value so far by the value's own
-        // (monotone) float formula with the largest scan there can be, it cannot win or tie,
-        // and the search need not reach it. `bound` is the nearest distance at which none can;
-        // `near` counts the clusters not reached whose box is nearer than that.
-        let (sx, sy) = ((start % self.width) as u32, (start / self.width) as u32);
-        let box_distance = |b: &[u32; 4]| {
-            let (dx, dy) = (
-                b[0].saturating_sub(sx).max(sx.saturating_sub(b[2])),
-                b[1].saturating_sub(sy).max(sy.saturating_sub(b[3])),
-            );
-            ORTHOGONAL * dx.max(dy) + (DIAGONAL - ORTHOGONAL) * dx.min(dy)
-        };
+        // A cluster not reached yet has its goal at the next level or farther, and at least its
+        // free-space distance away: below the best value so far by the value's own (monotone)
+        // float formula with the largest scan there can be, it cannot win or tie, and the
+        // search need not reach it. `bound` is the nearest distance at which none can; `near`
+        // counts the clusters not reached that are nearer than that in free space.
         let most = self.scratch.ray_cells.len() as f64 * (self.factor * self.factor) as f64 + 1.0;
         let cell_m = self.cell_m;
         let value_at = |d: u32| most / (d as f64 / ORTHOGONAL as f64 * cell_m + offset_m);
@@ -195,7 +188,7 @@ impl Planner {
                 if value > best {
                     (best, raised) = (value, true);
                 }
-                near -= (box_distance(&g.boxes[k]) < bound) as usize;
+                near -= (g.apart[k] < bound) as usize;
             }
             g.new.clear();
             if raised && offset_m > 0.0 && offset_m.is_finite() {
@@ -216,8 +209,7 @@ impl Planner {
                     d -= 1;
                 }
                 bound = if found { d } else { u32::MAX };
-                near =
-                    (0..clusters).filter(|&k| g.goals[k].0 == UNREACHED && box_distance(&g.boxes[k]) < bound).count();
+                near = (0..clusters).filter(|&k| g.goals[k].0 == UNREACHED && g.apart[k] < bound).count();
             }
             let out_of_play = touched == clusters || self.level >= bound || near == 0;
             if self.pending == 0 || (out_of_play && also.is_none_or(|k| self.dist[k] <= self.level)) {
@@ -336,18 +328,22 @@ impl Planner {
         g.cluster_of_root.clear();
         g.cluster_of_root.resize(g.fruns.len(), NONE);
         g.goals.clear();
-        g.boxes.clear();
+        g.apart.clear();
+        let (sx, sy) = ((start % w) as u32, (start / w) as u32);
         for i in 0..g.fruns.len() {
             let root = g.find(i as u32) as usize;
             let r = g.fruns[i];
             if g.cluster_of_root[root] == NONE {
                 g.cluster_of_root[root] = g.goals.len() as u32;
                 g.goals.push((UNREACHED, NONE));
-                g.boxes.push([r.x0, r.y, r.x1 - 1, r.y]);
+                g.apart.push(UNREACHED);
             }
             let k = g.cluster_of_root[root];
-            let b = &mut g.boxes[k as usize];
-            *b = [b[0].min(r.x0), b[1].min(r.y), b[2].max(r.x1 - 1), b[3].max(r.y)];
+            // The run's nearest cell in free space (5-7 chamfer moves: 5 per step along the
+            // longer axis, 2 more per diagonal one).
+            let (dx, dy) = (r.x0.saturating_sub(sx).max(sx.saturating_sub(r.x1 - 1)), r.y.abs_diff(sy));
+            let apart = ORTHOGONAL * dx.max(dy) + (DIAGONAL - ORTHOGONAL) * dx.min(dy);
+            g.apart[k as usize] = g.apart[k as usize].min(apart);
             let row = r.y as usize * w;
             g.label[row + r.x0 as usize..row + r.x1 as usize].fill(k);
         }
