@@ -419,9 +419,9 @@ fn the_bounded_gain_choice_equals_the_full_search_and_walk() {
 #[test]
 fn going_on_from_the_last_search_equals_searching_afresh() {
     // The features' use: the grid updated from each scan's changed cells, a gain choice or a
-    // kept goal's search every step. Where the robot stays in its cell over an unchanged grid
-    // the search goes on from the last one: the same choice, distances, paths and (finished)
-    // distances and parents as a planner that searches afresh.
+    // kept goal's search every step, now and then a goal dropped. Where the robot stays in its
+    // cell over an unchanged grid the search goes on from the last one: the same choice,
+    // distances, paths and (finished) distances and parents as a planner that searches afresh.
     let mut config = SimConfig::default();
     config.observation.frontier = true;
     let source =
@@ -442,6 +442,17 @@ fn going_on_from_the_last_search_equals_searching_afresh() {
             }
             planner.update_cells(env.occupancy(), env.occupancy().last_scan_changed());
             let at = Point2::from(env.pose().translation.vector);
+            if step % 25 == 24 {
+                // A closed path (a changed grid: searched afresh) and a blacklisted goal (not a
+                // grid change), as the features drop goals.
+                if let Some(g) = goal {
+                    let mut path = Vec::new();
+                    planner.path_to(g, &mut path);
+                    planner.close_path_ahead(&path, 0.6);
+                    planner.blacklist(g, 1);
+                    goal = None;
+                }
+            }
             resumed +=
                 (planner.prefix && !planner.grid_changed && planner.cell_of(&at) == Some(planner.start)) as usize;
             let mut fresh = planner.clone();
