@@ -49,6 +49,25 @@ pub(super) struct GainScratch {
 }
 
 impl GainScratch {
+    /// Room for the most runs and clusters a `width x height` grid can have (a row holds at
+    /// most half its cells' runs, rounded up), so a warm step allocates nothing.
+    fn reserve(&mut self, width: usize, height: usize) {
+        let runs = width.div_ceil(2) * height;
+        *self = Self { label: vec![NONE; width * height], ..Self::default() };
+        self.runs.reserve(runs);
+        self.row_first.reserve(height + 1);
+        self.reached.reserve(runs);
+        self.queue.reserve(runs);
+        self.fruns.reserve(runs);
+        self.frow_first.reserve(height + 1);
+        self.union.reserve(runs);
+        self.cluster_of_root.reserve(runs);
+        self.goals.reserve(runs);
+        self.apart.reserve(runs);
+        self.values.reserve(runs);
+        self.new.reserve(runs);
+    }
+
     fn find(&mut self, mut i: u32) -> u32 {
         // Path halving; every link points to a lower index, so bounded by the run count.
         while self.union[i as usize] != i {
@@ -135,7 +154,7 @@ impl Planner {
         let start = self.resume_or_begin(from)?;
         let mut g = std::mem::take(&mut self.gain);
         if g.label.len() != self.len() {
-            g.label = vec![NONE; self.len()];
+            g.reserve(self.width, self.height);
         }
         let clusters = self.reached_clusters(start, self.reach_known, &mut g);
         self.gain = g;

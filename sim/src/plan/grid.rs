@@ -55,6 +55,9 @@ impl Planner {
         debug_assert!(map.width() == self.fine_width && map.height() == self.fine_height);
         let (f, fw) = (self.factor, self.fine_width);
         self.dirty_cells.clear();
+        // Every coarse cell at most once: room for all, so no later update allocates.
+        self.dirty_cells.reserve(self.len());
+        self.dirty_xy.reserve(self.len());
         self.dirty_xy.clear();
         for &cell in cells {
             // The fine row by a multiplication, put right where the float rounding is off.

@@ -186,7 +186,9 @@ impl Planner {
             parent: vec![u32::MAX; n],
             visited: Vec::with_capacity(n),
             visited_all: false,
-            buckets: Default::default(),
+            // Room for a wavefront's worth of cells per distance, so that searches which stop
+            // early do not grow their buckets step after step.
+            buckets: std::array::from_fn(|_| Vec::with_capacity(4 * (width + height))),
             start: 0,
             level: 0,
             pending: 0,
