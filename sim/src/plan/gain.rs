@@ -138,10 +138,11 @@ impl Planner {
 
     /// [`Planner::search`]`(from, false)` then [`Planner::gain_frontier`]`(range_m, rays,
     /// offset_m)`, the same choice, without searching the whole room: the search stops once
-    /// every frontier cluster it would reach has its goal (its nearest cell) and `also`, when
-    /// given, its final distance. Afterwards [`Planner::distance_m`] and the path of the
-    /// choice and of `also` read as after the full search; anything farther needs
-    /// [`Planner::settle`] first (as [`Planner::close_path_ahead`] does).
+    /// every frontier cluster it would reach has its goal (its nearest cell) or cannot win,
+    /// and `also`, when given, has its final distance. Afterwards [`Planner::distance_m`] and
+    /// the path of the choice and of `also` read as after the full search; anything farther
+    /// needs [`Planner::settle`] first (as [`Planner::close_path_ahead`] does). As
+    /// [`Planner::search_to`], it goes on from the last search where that can.
     pub fn gain_choice(
         &mut self,
         from: &Point2<f64>,

@@ -11,12 +11,17 @@
 //! between beams and the never-seen inside of walls do not make frontiers.
 //!
 //! The parts: `grid.rs` the coarse grid and its update, `search.rs` the geodesic search and
-//! paths, `frontier.rs` frontiers, their clusters and the choices among them; this file holds
-//! the [`Planner`] itself and [`GoalProgress`].
+//! paths, `frontier.rs` frontiers, their clusters and the choices among them, `gain.rs` the
+//! gain choice without a full search; this file holds the [`Planner`] itself and
+//! [`GoalProgress`].
 //!
 //! Distances are 5-7 chamfer costs (orthogonal 5, diagonal 7: within 1 % of Euclidean along the
 //! axes and diagonals) found by Dial's bucket queue: every search is O(cells), and stops at the
-//! first frontier when only the nearest is wanted.
+//! first frontier when only the nearest is wanted. The frontier features' searches stop as soon
+//! as they have what they read (the kept goal's path: [`Planner::search_to`]; the gain choice:
+//! [`Planner::gain_choice`]) and go on where a later read needs more ([`Planner::settle`]), or
+//! from the last search where the robot stayed in its cell over an unchanged grid: every
+//! distance, parent and choice is a full search's.
 
 mod frontier;
 mod gain;

@@ -1,5 +1,6 @@
-//! Geodesic search over the coarse grid (Dial's bucket queue on 5-7 chamfer costs), path
-//! lengths, paths and the lookahead point along them.
+//! Geodesic search over the coarse grid (Dial's bucket queue on 5-7 chamfer costs, one distance
+//! at a time, so a search that stopped can go on), path lengths, paths and the lookahead point
+//! along them.
 
 use super::{Planner, BUCKETS, DIAGONAL, ESCAPE_RADIUS, ORTHOGONAL, UNREACHED};
 use nalgebra::Point2;
@@ -42,7 +43,8 @@ impl Planner {
     /// The first part of a full [`Planner::search`]: it stops once `cell` has its final
     /// distance (searching everything when `cell` is unreachable), and goes on where a later
     /// read needs more ([`Planner::settle`]): every distance, parent and path read afterwards
-    /// is the full search's. The gain choice's kept goal needs no more.
+    /// is the full search's. The gain choice's kept goal needs no more. From the last search's
+    /// cell over a grid whose passable cells did not change, it goes on from that search.
     pub fn search_to(&mut self, from: &Point2<f64>, cell: usize) {
         if self.resume_or_begin(from).is_none() {
             return;
