@@ -46,13 +46,15 @@ pub struct ActorSummary {
     pub stop_reason: String,
     /// Weight broadcast latency, learner publication to receipt, (p50, p99) microseconds.
     pub broadcast_latency_us: Option<(u64, u64)>,
+    /// Time the envs were held at the replay server's insert gate, seconds.
+    pub gate_wait_s: f64,
 }
 
 impl ActorSummary {
     /// The summary as a small JSON object.
     pub fn to_json(&self, actor_id: u32) -> String {
         format!(
-            "{{\"actor_id\":{actor_id},\"broadcast_latency_p50_us\":{},\"broadcast_latency_p99_us\":{},\"env_steps\":{},\"transitions_published\":{},\"transitions_invalid\":{},\"episodes\":{},\"weights_received\":{},\"weights_rejected\":{},\"policy_version\":{},\"max_published_policy_version\":{},\"stop_reason\":\"{}\"}}\n",
+            "{{\"actor_id\":{actor_id},\"broadcast_latency_p50_us\":{},\"broadcast_latency_p99_us\":{},\"env_steps\":{},\"transitions_published\":{},\"transitions_invalid\":{},\"episodes\":{},\"weights_received\":{},\"weights_rejected\":{},\"policy_version\":{},\"max_published_policy_version\":{},\"gate_wait_s\":{:.3},\"stop_reason\":\"{}\"}}\n",
             self.broadcast_latency_us.map_or("null".into(), |l| l.0.to_string()),
             self.broadcast_latency_us.map_or("null".into(), |l| l.1.to_string()),
             self.env_steps,
@@ -63,6 +65,7 @@ impl ActorSummary {
             self.weights_rejected,
             self.policy_version,
             self.max_published_policy_version,
+            self.gate_wait_s,
             self.stop_reason
         )
     }
@@ -111,6 +114,40 @@ pub fn transition(
     record.obs[..obs.len()].copy_from_slice(obs);
     record.next_obs[..next_obs.len()].copy_from_slice(next_obs);
     record
+}
+
+/// How long a held actor sleeps between looks at the gate.
+const GATE_POLL: std::time::Duration = std::time::Duration::from_millis(1);
+
+/// The actor's view of its replay server's insert gate ([`records::InsertGate`]).
+#[derive(Debug, Default)]
+struct Gate {
+    /// The newest gate and when it came.
+    newest: Option<(records::InsertGate, std::time::Instant)>,
+    /// Seconds of the hold in progress (reported when it ends).
+    held_s: f64,
+}
+
+impl Gate {
+    /// Takes the newest gate off `subscriber`; whether it holds the envs now. A gate older than
+    /// [`records::GATE_STALE`] (its server stopped) and none at all never hold.
+    fn holds(
+        &mut self,
+        subscriber: &iceoryx2::port::subscriber::Subscriber<ipc::Service, records::InsertGate, ()>,
+    ) -> bool {
+        // Bounded: the subscriber's buffer is 2 samples.
+        for _ in 0..4 {
+            match subscriber.receive() {
+                Ok(Some(sample)) => self.newest = Some((*sample.payload(), std::time::Instant::now())),
+                Ok(None) => break,
+                Err(error) => {
+                    tracing::debug!(?error, "gate receive");
+                    break;
+                }
+            }
+        }
+        self.newest.is_some_and(|(gate, at)| gate.holds() && at.elapsed() < records::GATE_STALE)
+    }
 }
 
 /// N-step returns for one env (`agent.n_step`): holds the last 1-step records and emits
@@ -249,6 +286,10 @@ pub fn run(config: ActorConfig, run_dir: PathBuf, stop: Arc<AtomicBool>) -> Resu
     let episode_publisher =
         episodes_service.publisher_builder().create().map_err(|e| anyhow::anyhow!("episode publisher: {e:?}"))?;
     let notifier = wake_service.notifier_builder().create().map_err(|e| anyhow::anyhow!("wake notifier: {e:?}"))?;
+    let gate_service = proto::services::gate(&node, prefix, limits)?;
+    let gate_subscriber =
+        gate_service.subscriber_builder().create().map_err(|e| anyhow::anyhow!("gate subscriber: {e:?}"))?;
+    let mut gate = Gate::default();
 
     // Weights arrive on another thread; the newest waits in the mailbox.
     let mailbox = weights::Mailbox::default();
@@ -281,6 +322,11 @@ pub fn run(config: ActorConfig, run_dir: PathBuf, stop: Arc<AtomicBool>) -> Resu
             match policy.load_weights(&frame) {
                 Ok(version) => {
                     have_weights = true;
+                    // The noise's schedule is the run's, not this actor's (see ExplorationNoise).
+                    let run_env_steps = mailbox.run_env_steps();
+                    for noise in &mut noises {
+                        noise.follow_run_steps(run_env_steps);
+                    }
                     metrics.on_weights(Some(version));
                     tracing::debug!(actor_id, version, "weights swapped in");
                 }
@@ -292,6 +338,20 @@ pub fn run(config: ActorConfig, run_dir: PathBuf, stop: Arc<AtomicBool>) -> Resu
             }
         }
         let version = if have_weights { policy.version() } else { 0 };
+
+        // The replay ratio: no step while the replay server's gate holds (checked again every
+        // GATE_POLL, so a stop request or new weights are seen within that).
+        if gate.holds(&gate_subscriber) {
+            let held = std::time::Instant::now();
+            std::thread::sleep(GATE_POLL);
+            let held_s = held.elapsed().as_secs_f64();
+            summary.gate_wait_s += held_s;
+            gate.held_s += held_s;
+            continue;
+        }
+        if gate.held_s > 0.0 {
+            metrics.on_gate_wait(std::mem::take(&mut gate.held_s));
+        }
 
         // One batched policy call, noise per env.
         batch.observations(&mut observations);

@@ -36,6 +36,11 @@ pub const BROADCAST_LATENCY_SECONDS: &str = "explore_actor_broadcast_latency_sec
 /// a broken stream re-established.
 pub const WEIGHT_STREAM_RECONNECTS_TOTAL: &str = "explore_actor_weight_stream_reconnects_total";
 
+/// Each hold of the actor's envs at its replay server's insert gate (the learner had not yet
+/// sampled the rows inserted `replay.samples_per_insert` times), seconds, histogram (its `_sum`
+/// is the time held).
+pub const GATE_WAIT_SECONDS: &str = "explore_actor_gate_wait_seconds";
+
 /// Bounds of the episode-return histogram (the paper's stop rule is a mean return of 100).
 pub const RETURN_BUCKETS: &[f64] =
     &[-50.0, -20.0, -10.0, -5.0, 0.0, 5.0, 10.0, 20.0, 30.0, 50.0, 75.0, 100.0, 150.0, 200.0, 300.0, 500.0];
@@ -46,6 +51,7 @@ pub fn buckets() -> Vec<(&'static str, &'static [f64])> {
         (EPISODE_RETURN, RETURN_BUCKETS),
         (EPISODE_COVERAGE_RATIO, proto::metrics::RATIO_BUCKETS),
         (BROADCAST_LATENCY_SECONDS, proto::metrics::DURATION_BUCKETS_S),
+        (GATE_WAIT_SECONDS, proto::metrics::DURATION_BUCKETS_S),
     ]
 }
 
@@ -75,6 +81,7 @@ pub struct ActorMetrics {
     weight_version: Gauge,
     weights_received: Counter,
     weights_rejected: Counter,
+    gate_wait: Histogram,
 }
 
 impl std::fmt::Debug for ActorMetrics {
@@ -106,6 +113,11 @@ impl ActorMetrics {
             WEIGHT_STREAM_RECONNECTS_TOTAL,
             "Weight streams opened after the first (the learner restarted or a stream broke)."
         );
+        describe_histogram!(
+            GATE_WAIT_SECONDS,
+            Unit::Seconds,
+            "Each hold of the actor's envs at the replay server's insert gate (the replay ratio), seconds."
+        );
         let reason = |code| counter!(EPISODES_TOTAL, "reason" => records::end_reason_name(code));
         let metrics = Self {
             env_steps: counter!(ENV_STEPS_TOTAL),
@@ -118,6 +130,7 @@ impl ActorMetrics {
             weight_version: gauge!(WEIGHT_VERSION),
             weights_received: counter!(WEIGHTS_RECEIVED_TOTAL),
             weights_rejected: counter!(WEIGHTS_REJECTED_TOTAL),
+            gate_wait: histogram!(GATE_WAIT_SECONDS),
         };
         // Series that exist from the start read 0 rather than missing.
         metrics.weight_version.set(0.0);
@@ -136,6 +149,11 @@ impl ActorMetrics {
         if dropped > 0 {
             self.transitions_dropped.increment(dropped);
         }
+    }
+
+    /// A hold at the insert gate ended after `seconds`.
+    pub fn on_gate_wait(&self, seconds: f64) {
+        self.gate_wait.record(seconds);
     }
 
     /// One episode end (`end_reason` an `END_*` code).

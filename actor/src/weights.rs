@@ -19,6 +19,8 @@ pub struct Mailbox {
     newest: Arc<AtomicU64>,
     /// Latched once a frame said the run's random warm-up is over.
     warmup_done: Arc<AtomicBool>,
+    /// The run's env steps in the newest frame (0 = none yet).
+    run_env_steps: Arc<AtomicU64>,
     /// Broadcast latencies (learner publication to receipt here), microseconds; the first
     /// `LATENCIES_MAX` only.
     latencies_us: Arc<Mutex<Vec<u64>>>,
@@ -33,6 +35,7 @@ impl Default for Mailbox {
             slot: Arc::default(),
             newest: Arc::default(),
             warmup_done: Arc::default(),
+            run_env_steps: Arc::default(),
             latencies_us: Arc::default(),
             latency_histogram: metrics::histogram!(crate::metrics::BROADCAST_LATENCY_SECONDS),
         }
@@ -83,6 +86,16 @@ impl Mailbox {
     /// Whether a frame said the run's random warm-up is over.
     pub fn warmup_done(&self) -> bool {
         self.warmup_done.load(Ordering::Relaxed)
+    }
+
+    /// Records the run's env steps a frame carried.
+    pub fn set_run_env_steps(&self, env_steps: u64) {
+        self.run_env_steps.fetch_max(env_steps, Ordering::Relaxed);
+    }
+
+    /// The run's env steps as the newest frame said (0 before any).
+    pub fn run_env_steps(&self) -> u64 {
+        self.run_env_steps.load(Ordering::Relaxed)
     }
 
     /// Takes the waiting frame, if any.
@@ -191,6 +204,7 @@ async fn subscribe_once(
                 if weights.warmup_done {
                     mailbox.set_warmup_done();
                 }
+                mailbox.set_run_env_steps(weights.env_steps);
                 mailbox.put(weights.version, weights.frame.to_vec(), weights.published_unix_ns);
                 received = true;
             }

@@ -69,6 +69,9 @@ pub struct ExplorationNoise {
     /// Samples drawn so far.
     step_count: u64,
     rng: ChaCha8Rng,
+    /// Set by [`ExplorationNoise::follow_run_steps`]: sigma follows the run's env steps, and a
+    /// sample no longer decays it (not part of the byte form: the actors' noise, never saved).
+    external_schedule: bool,
 }
 
 impl ExplorationNoise {
@@ -77,7 +80,24 @@ impl ExplorationNoise {
     pub fn new(config: &NoiseConfig, action_dim: usize, stream: u64) -> Self {
         let mut rng = ChaCha8Rng::seed_from_u64(config.seed);
         rng.set_stream(stream);
-        Self { config: config.clone(), state: vec![0.0; action_dim], sigma: config.sigma, step_count: 0, rng }
+        Self {
+            config: config.clone(),
+            state: vec![0.0; action_dim],
+            sigma: config.sigma,
+            step_count: 0,
+            rng,
+            external_schedule: false,
+        }
+    }
+
+    /// Puts sigma where the decay leaves it after `run_env_steps` env steps of the whole run
+    /// (`sigma (1 - sigma_decay_rate)^steps`), and from now on only such calls move it: an actor
+    /// calls this with the count each weight frame carries, so the noise at a point of the run
+    /// is the same with one actor or many, fast or throttled.
+    pub fn follow_run_steps(&mut self, run_env_steps: u64) {
+        self.external_schedule = true;
+        let decayed = self.config.sigma * (1.0 - self.config.sigma_decay_rate).powf(run_env_steps as f64);
+        self.sigma = decayed.max(0.0);
     }
 
     /// Current standard deviation, in normalised action units.
@@ -114,7 +134,9 @@ impl ExplorationNoise {
         }
         // `max(0.0)`: the floor of the former `noise.sigma_min` at its off value 0, kept so that
         // every sigma (a -0.0 included) keeps its bits.
-        self.sigma = (self.sigma * (1.0 - self.config.sigma_decay_rate)).max(0.0);
+        if !self.external_schedule {
+            self.sigma = (self.sigma * (1.0 - self.config.sigma_decay_rate)).max(0.0);
+        }
         self.step_count += 1;
     }
 
@@ -207,6 +229,22 @@ mod tests {
         assert_eq!(noise.sigma(), 0.025);
         noise.sample(&mut out);
         assert_eq!(noise.sigma(), 0.0125);
+    }
+
+    #[test]
+    fn a_noise_following_the_run_takes_its_sigma_from_the_run_steps_alone() {
+        let config = NoiseConfig { sigma: 0.1, sigma_decay_rate: 0.5, ..NoiseConfig::default() };
+        let mut noise = ExplorationNoise::new(&config, 2, 0);
+        let mut out = [0.0; 2];
+        noise.sample(&mut out);
+        assert_eq!(noise.sigma(), 0.05, "its own steps decay it before");
+        noise.follow_run_steps(3);
+        assert_eq!(noise.sigma(), 0.0125, "0.1 x 0.5^3, whatever this env took");
+        noise.sample(&mut out);
+        noise.sample(&mut out);
+        assert_eq!(noise.sigma(), 0.0125, "samples no longer decay it");
+        noise.follow_run_steps(0);
+        assert_eq!(noise.sigma(), 0.1);
     }
 
     #[test]

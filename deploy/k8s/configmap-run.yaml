@@ -142,8 +142,11 @@ data:
     target_noise_clip = 0.5
 
     [noise]
-    # Ornstein-Uhlenbeck exploration noise with the paper's parameters (ddpg/src/config.rs).
+    # Ornstein-Uhlenbeck exploration noise with the paper's parameters (ddpg/src/config.rs), but sigma
+    # decays per env step of the whole run (all actors' envs): the paper's 1e-5 per step of its one
+    # robot, spread over this file's 4 envs, so the noise at a point of the run holds for any actors.
     kind = "ou"
+    sigma_decay_rate = 2.5e-6
 
     [run]
     # iceoryx2 service prefix (unique per run on a host), most actors, seed; where the learner
@@ -162,12 +165,12 @@ data:
     seed = 1
 
     [actor]
-    # Envs per actor process; actors per CPU core (0.5: one actor on 2 cores).
+    # Envs per actor process; actors per CPU core (0.5: one actor on 2 cores). The replay server's
+    # insert gate holds the actors at replay.samples_per_insert, so more actors never thin the data.
     envs = 4
     actors_per_core = 0.5
-    # Milliseconds between ticks of the envs: 1 keeps the actor near the step rate this file was
-    # tuned at (about 2,300-2,600 env steps/s); 0 is unthrottled.
-    tick_sleep_ms = 1
+    # Milliseconds between ticks of the envs (0 = unthrottled): a test knob, off here.
+    tick_sleep_ms = 0
     # Before the first weights: "random" (uniform) or "initial" (the seeded network). Beyond the
     # paper preset's 2,000: 20,000 random steps, so a run does not settle on turning in place.
     initial_policy = "random"
@@ -183,8 +186,9 @@ data:
     metrics_address = "0.0.0.0:9402"
 
     [replay]
-    # Transitions held (all of a 720 s run's; 1 M in the paper), the least before sampling, and rows
-    # sampled per row inserted (the rate limit between actors and learner).
+    # Transitions held (all of a run's; 1 M in the paper), the least before sampling, and rows
+    # sampled per row inserted: the ratio both sides hold (the learner waits for rows, the actors for
+    # the learner at the insert gate).
     capacity = 2000000
     sample_min_size = 1000
     samples_per_insert = 16.0
@@ -204,17 +208,19 @@ data:
     # Weights broadcast and checkpoint every this many updates.
     broadcast_every_updates = 50
     checkpoint_every_updates = 20000
-    # Beyond the paper: a wall-time budget (s), the episode rules out of reach (returns here are not
-    # the paper's); both learning rates fall linearly to learning_rate_final_scale by its end.
+    # Beyond the paper: a budget of updates (200,000 = 1.25 M env steps at the ratio above), the
+    # episode rules out of reach (returns here are not the paper's), no wall-time limit (0); both
+    # learning rates fall linearly with the updates to learning_rate_final_scale at updates_max.
     episode_budget = 1000000
     stop_mean_return = 1.0e9
     stop_window_episodes = 50
-    wall_time_max_s = 720.0
+    updates_max = 200000
+    wall_time_max_s = 0.0
     learning_rate_final_scale = 0.1
-    # Beyond the paper: validation rounds keep policies: episodes per round (unseen rooms), seconds
+    # Beyond the paper: validation rounds keep policies: episodes per round (unseen rooms), updates
     # between rounds, cost per metre (10 m = 1 % of coverage), rounds kept in <run-dir>/rounds/.
     validate_episodes = 48
-    validate_every_s = 30.0
+    validate_every_updates = 8000
     validate_metre_cost = 0.001
     validate_rounds_kept = 30
     # The mean of the actor over the last this many rounds goes to <run-dir>/average/ if it validates

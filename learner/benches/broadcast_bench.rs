@@ -599,8 +599,14 @@ mod roles {
         // message's encoded size.
         let publish = |version: u64| -> Result<u64> {
             let frame = ddpg::weights::encode_actor(&config.agent, agent.actor(), version)?;
-            let weights =
-                Weights { version, network_hash, frame: frame.into(), published_unix_ns: unix_ns(), warmup_done: true };
+            let weights = Weights {
+                version,
+                network_hash,
+                frame: frame.into(),
+                published_unix_ns: unix_ns(),
+                warmup_done: true,
+                env_steps: 0,
+            };
             let message_bytes = prost::Message::encoded_len(&weights) as u64;
             weights_tx.send_replace(Some(weights));
             Ok(message_bytes)

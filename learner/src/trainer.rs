@@ -278,6 +278,10 @@ impl Trainer {
     /// Validates the policy on `validator`'s schedule (see [`crate::validate`]).
     pub fn with_validator(mut self, validator: Option<crate::validate::Validator>) -> Self {
         self.validator = validator;
+        let updates = self.updates();
+        if let Some(v) = self.validator.as_mut() {
+            v.start_at(updates);
+        }
         self
     }
 
@@ -544,6 +548,7 @@ impl Trainer {
             frame: frame.into(),
             published_unix_ns,
             warmup_done: self.warmup_done(),
+            env_steps: self.inserts_total,
         }));
         self.weight_version = version;
         self.metrics.weight_version.set(version as f64);
@@ -662,7 +667,7 @@ impl Trainer {
         self.metrics.observe_policy_lag(self.updates(), &batch.policy_version);
         let learner = &self.config.learner;
         if learner.learning_rate_final_scale < 1.0 {
-            let progress = (self.train_seconds() / learner.wall_time_max_s).min(1.0);
+            let progress = (self.updates() as f64 / learner.updates_max as f64).min(1.0);
             let scale = 1.0 - (1.0 - learner.learning_rate_final_scale) * progress;
             self.agent.set_learning_rate_scale(scale);
         }
@@ -700,7 +705,7 @@ impl Trainer {
         // checkpoint, a validation round's best/ and rounds/ files.
         let publish = updates % self.config.learner.broadcast_every_updates == 0;
         let checkpoint = updates % self.config.learner.checkpoint_every_updates == 0;
-        let validate = self.validator.as_ref().is_some_and(|v| v.due());
+        let validate = self.validator.as_ref().is_some_and(|v| v.due(updates));
         if (publish || checkpoint || validate) && !self.agent.is_finite() {
             return self.roll_back("a non-finite parameter");
         }

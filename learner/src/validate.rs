@@ -29,7 +29,6 @@ use sim::env::{Env, MapSource, Start};
 use sim::seed;
 use std::io::Write;
 use std::path::{Path, PathBuf};
-use std::time::{Duration, Instant};
 
 /// The columns of `<run-dir>/validation.csv`.
 pub const HEADER: &str =
@@ -218,10 +217,12 @@ pub struct Validator {
     source: MapSource,
     seeds: Vec<u64>,
     final_seeds: Vec<u64>,
-    every: Duration,
+    /// Updates between rounds.
+    every: u64,
     metre_cost: f64,
     rounds_kept: usize,
-    last: Instant,
+    /// The update count of the next round.
+    next_at: u64,
     best: Option<f64>,
     dir: PathBuf,
     rounds_dir: PathBuf,
@@ -265,10 +266,10 @@ impl Validator {
             source,
             seeds,
             final_seeds,
-            every: Duration::from_secs_f64(learner.validate_every_s),
+            every: learner.validate_every_updates,
             metre_cost: learner.validate_metre_cost,
             rounds_kept: learner.validate_rounds_kept as usize,
-            last: Instant::now(),
+            next_at: learner.validate_every_updates,
             best,
             dir: run_dir.join("best"),
             rounds_dir: run_dir.join("rounds"),
@@ -293,9 +294,19 @@ impl Validator {
         self.best
     }
 
-    /// Whether a round is due.
-    pub fn due(&self) -> bool {
-        self.last.elapsed() >= self.every
+    /// The first round after `updates` (a resumed run's count) is at the next multiple of
+    /// `learner.validate_every_updates`.
+    pub fn start_at(&mut self, updates: u64) {
+        self.next_at = self.next_round_after(updates);
+    }
+
+    fn next_round_after(&self, updates: u64) -> u64 {
+        (updates / self.every).saturating_add(1).saturating_mul(self.every)
+    }
+
+    /// Whether a round is due at `updates`.
+    pub fn due(&self, updates: u64) -> bool {
+        updates >= self.next_at
     }
 
     /// Runs the round's episodes (in parallel) for `policy`.
@@ -344,7 +355,7 @@ impl Validator {
         env_steps: u64,
         checkpoint: impl FnOnce() -> Result<LearnerCheckpoint>,
     ) -> Result<(Validation, bool, bool)> {
-        self.last = Instant::now();
+        self.next_at = self.next_round_after(policy.version());
         let v = self.evaluate(policy)?;
         let first_at_target =
             self.reached.is_none() && self.target.met(v.coverage_mean, v.collision_rate, v.metres_mean);

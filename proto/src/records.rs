@@ -220,3 +220,33 @@ impl EpisodeSummary {
         Ok(())
     }
 }
+
+/// The insert side of the replay ratio, as a replay server publishes it to the actors on its
+/// host: an actor holds its envs while `inserts_total >= inserts_allowed` (the learner has not
+/// sampled the rows already inserted `replay.samples_per_insert` times yet), so a host's actors
+/// never outrun its learner and the ratio stays `samples_per_insert` whatever the actor count.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ZeroCopySend)]
+#[type_name("explore.v1.InsertGate")]
+#[repr(C)]
+pub struct InsertGate {
+    /// [`LAYOUT_VERSION`] of the writer.
+    pub layout_version: u32,
+    /// Zero (keeps the size a multiple of 8).
+    pub reserved: u32,
+    /// Rows the replay server has inserted so far.
+    pub inserts_total: u64,
+    /// Rows it takes before the learner's sampling must catch up (`u64::MAX`: no limit).
+    pub inserts_allowed: u64,
+}
+
+/// An actor that has heard no gate for this long (its replay server gone or stopped) goes on
+/// stepping: a gate of a dead server never holds the actors (the replay server republishes at
+/// least every 50 ms).
+pub const GATE_STALE: std::time::Duration = std::time::Duration::from_secs(1);
+
+impl InsertGate {
+    /// Whether an actor must hold its envs.
+    pub fn holds(&self) -> bool {
+        self.layout_version == LAYOUT_VERSION && self.inserts_total >= self.inserts_allowed
+    }
+}

@@ -430,18 +430,19 @@ pub struct LearnerSection {
     pub stop_mean_return: f64,
     /// Episodes in the stop rule's moving mean (paper: 50), episodes.
     pub stop_window_episodes: u32,
-    /// Stop after this many updates whatever else (a bound), updates.
+    /// Stop after this many updates: the run's training budget (with the replay ratio held,
+    /// it is also a budget of env steps: `updates_max x minibatch / samples_per_insert`), updates.
     pub updates_max: u64,
-    /// Stop after this long since the learner started (0 = no limit), seconds.
+    /// Stop after this long since the learner started whatever the updates (0 = no limit; a
+    /// safety bound, not a schedule), seconds.
     pub wall_time_max_s: f64,
-    /// Both learning rates fall linearly with the time since the learner started, from the
-    /// agent's at the start to this fraction of them at `wall_time_max_s` (1 = constant; below 1
-    /// needs a wall-time limit), unitless.
+    /// Both learning rates fall linearly with the updates, from the agent's at the start to this
+    /// fraction of them at `updates_max` (1 = constant), unitless.
     pub learning_rate_final_scale: f64,
     /// Validation episodes per round (0 = no validation; see learner/src/validate.rs), count.
     pub validate_episodes: u32,
-    /// Time between validation rounds, seconds.
-    pub validate_every_s: f64,
+    /// Updates between validation rounds (a round at every multiple), updates.
+    pub validate_every_updates: u64,
     /// A round's score is coverage_mean - collision_rate - this x mean metres driven: with
     /// 0 coverage alone picks the best policy; a small cost prefers, among policies that see as
     /// much, the one that drives less, 1/m.
@@ -508,7 +509,7 @@ impl Default for LearnerSection {
             wall_time_max_s: 0.0,
             learning_rate_final_scale: 1.0,
             validate_episodes: 0,
-            validate_every_s: 30.0,
+            validate_every_updates: 10_000,
             validate_metre_cost: 0.0,
             validate_rounds_kept: 0,
             final_average_rounds: 1,
@@ -544,12 +545,7 @@ impl LearnerSection {
                 message: format!("must be in [0, 10000], got {}", self.validate_episodes),
             });
         }
-        if !(self.validate_every_s.is_finite() && (1.0..=1.0e6).contains(&self.validate_every_s)) {
-            return Err(SectionError {
-                field: "learner.validate_every_s".into(),
-                message: format!("must be in [1, 1e6], got {}", self.validate_every_s),
-            });
-        }
+        range_u64("learner.validate_every_updates", self.validate_every_updates, 1, 1_000_000_000)?;
         if !(self.validate_metre_cost.is_finite() && (0.0..=1.0).contains(&self.validate_metre_cost)) {
             return Err(SectionError {
                 field: "learner.validate_metre_cost".into(),
@@ -576,12 +572,6 @@ impl LearnerSection {
             return Err(SectionError {
                 field: "learner.learning_rate_final_scale".into(),
                 message: format!("must be in (0, 1], got {}", self.learning_rate_final_scale),
-            });
-        }
-        if self.learning_rate_final_scale < 1.0 && self.wall_time_max_s == 0.0 {
-            return Err(SectionError {
-                field: "learner.learning_rate_final_scale".into(),
-                message: "below 1 needs learner.wall_time_max_s > 0 (the schedule ends there)".into(),
             });
         }
         if self.final_average_rounds > 1 && self.validate_episodes == 0 {

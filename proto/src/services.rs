@@ -1,6 +1,6 @@
 //! The run's iceoryx2 services: names and builders, with limits sized from the actor count.
 
-use crate::records::{EpisodeSummary, Transition};
+use crate::records::{EpisodeSummary, InsertGate, Transition};
 use iceoryx2::prelude::*;
 
 /// Name of the transition pub-sub service of a run.
@@ -14,6 +14,11 @@ pub fn episodes_name(prefix: &str) -> String {
 /// Name of the event service that wakes the replay server.
 pub fn wake_name(prefix: &str) -> String {
     format!("{prefix}/wake")
+}
+
+/// Name of the insert-gate pub-sub service (replay to its actors) of a run.
+pub fn gate_name(prefix: &str) -> String {
+    format!("{prefix}/gate")
 }
 
 /// The service limits, derived from the largest actor count.
@@ -102,6 +107,29 @@ pub fn wake(
         .max_notifiers(limits.publishers())
         .max_listeners(2)
         .max_nodes(limits.nodes())
+        .open_or_create()
+        .map_err(|e| ServiceError { service: name, message: format!("{e:?}") })
+}
+
+/// Opens (or creates) the insert-gate service: the replay server publishes its
+/// [`InsertGate`] (on every change and every `replay.wait_timeout_ms`), each actor subscribes and
+/// reads the newest (history 1, so a new actor has it at once).
+pub fn gate(
+    node: &Node<ipc::Service>,
+    prefix: &str,
+    limits: Limits,
+) -> Result<iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, InsertGate, ()>, ServiceError>
+{
+    let name = gate_name(prefix);
+    node.service_builder(&service_name(&name)?)
+        .publish_subscribe::<InsertGate>()
+        // A restarted replay server may open its port before the old one's is cleaned.
+        .max_publishers(2)
+        .max_subscribers(limits.publishers())
+        .max_nodes(limits.nodes())
+        .subscriber_max_buffer_size(2)
+        .history_size(1)
+        .enable_safe_overflow(true)
         .open_or_create()
         .map_err(|e| ServiceError { service: name, message: format!("{e:?}") })
 }

@@ -12,6 +12,13 @@ use std::sync::Arc;
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
+/// The receive loop's longest wait while the gate holds the actors.
+const GATE_HOLD_WAIT: Duration = Duration::from_millis(2);
+
+/// The gate is published at least this often (the actors' staleness check,
+/// `proto::records::GATE_STALE`, is far longer).
+const GATE_HEARTBEAT: Duration = Duration::from_millis(50);
+
 /// How often dead nodes' ports (a SIGKILLed actor's) are cleaned, seconds.
 const CLEANUP_PERIOD: Duration = Duration::from_secs(1);
 
@@ -68,6 +75,8 @@ fn receive_loop(
         transitions.subscriber_builder().create().map_err(|e| ice("transition subscriber", e))?;
     let episode_subscriber = episodes.subscriber_builder().create().map_err(|e| ice("episode subscriber", e))?;
     let listener = wake.listener_builder().create().map_err(|e| ice("wake listener", e))?;
+    let gate = services::gate(&node, prefix, limits).map_err(|e| ReplayError::Iceoryx(e.to_string()))?;
+    let gate_publisher = gate.publisher_builder().create().map_err(|e| ice("gate publisher", e))?;
     let waitset = WaitSetBuilder::new()
         .signal_handling_mode(SignalHandlingMode::Disabled)
         .create::<ipc::Service>()
@@ -79,9 +88,15 @@ fn receive_loop(
     let drain_max = replay.subscriber_buffer as usize * (run.actors_max as usize + 1);
     // Bound of one wait: `replay.wait_timeout_ms`.
     let wait_timeout = Duration::from_millis(replay.wait_timeout_ms);
+    // While the gate holds the actors nothing wakes this loop but the timeout, and the gate must
+    // open soon after the learner samples: a short wait then.
+    let gate_wait = wait_timeout.min(GATE_HOLD_WAIT);
+    let mut last_gate: Option<proto::records::InsertGate> = None;
+    let mut last_gate_sent = Instant::now();
     let mut last_cleanup = Instant::now();
     let mut busy = false;
     while !store.is_shutdown() {
+        let holding = last_gate.is_some_and(|g| g.holds());
         if !busy {
             let result = waitset.wait_and_process_once_with_timeout(
                 |id| {
@@ -93,7 +108,7 @@ fn receive_loop(
                     }
                     CallbackProgression::Continue
                 },
-                wait_timeout,
+                if holding { gate_wait } else { wait_timeout },
             );
             if let Err(e) = result {
                 tracing::warn!(error = ?e, "waitset wait failed");
@@ -133,6 +148,25 @@ fn receive_loop(
             }
         }
         busy = drained >= drain_max || drained_episodes >= drain_max;
+        // The gate when it opens or closes, and every GATE_HEARTBEAT (an actor takes a gate it
+        // has not heard for a while as a replay server gone, and goes on).
+        let now = store.gate();
+        let changed = last_gate.is_none_or(|g| g.holds() != now.holds());
+        if changed || last_gate_sent.elapsed() >= GATE_HEARTBEAT {
+            if let Err(e) = gate_publisher.send_copy(now) {
+                tracing::warn!(error = ?e, "gate publish");
+            }
+            last_gate_sent = Instant::now();
+            if changed {
+                tracing::debug!(
+                    holds = now.holds(),
+                    inserts = now.inserts_total,
+                    allowed = now.inserts_allowed,
+                    "insert gate"
+                );
+            }
+        }
+        last_gate = Some(now);
         if last_cleanup.elapsed() >= CLEANUP_PERIOD {
             let cleanup = node.try_cleanup_dead_nodes();
             if cleanup.cleanups > 0 || cleanup.failed_cleanups > 0 {

@@ -146,6 +146,18 @@ impl RateLimiter {
             && size > 0
             && (samples_total + n) as f64 <= inserts_total as f64 * self.samples_per_insert + self.tolerance
     }
+
+    /// The insert side (Reverb's limiter blocks inserts too): the most rows inserted before
+    /// `samples_total` must grow, `min_size` plus the rows whose samples (and the tolerance) the
+    /// learner has drawn. Actors hold at this count, so more actors never lower the ratio.
+    /// `u64::MAX` when `samples_per_insert` is 0 (no ratio to hold).
+    pub fn inserts_allowed(&self, samples_total: u64) -> u64 {
+        if self.samples_per_insert <= 0.0 {
+            return u64::MAX;
+        }
+        let rows = ((samples_total as f64 + self.tolerance) / self.samples_per_insert).floor();
+        self.min_size.saturating_add(rows.min(u64::MAX as f64 / 2.0) as u64)
+    }
 }
 
 /// How a bounded wait of the sampler ended.
@@ -509,6 +521,17 @@ impl ReplayStore {
     /// The rate limiter in force.
     pub fn limiter(&self) -> RateLimiter {
         self.limiter
+    }
+
+    /// The insert gate the actors of this host read: rows inserted and the most allowed now.
+    pub fn gate(&self) -> proto::records::InsertGate {
+        let state = self.lock();
+        proto::records::InsertGate {
+            layout_version: proto::records::LAYOUT_VERSION,
+            reserved: 0,
+            inserts_total: state.inserts_total,
+            inserts_allowed: self.limiter.inserts_allowed(state.samples_total),
+        }
     }
 
     /// Validates and stores a slice of records (all under one lock). Never blocks on samplers

@@ -65,6 +65,13 @@ pub const REMOVED_FIELDS: &[&str] = &[
     "agent.guide_decay_updates",
 ];
 
+/// Fields replaced by others: (old, what to write instead). Named in the error, so an old run
+/// file says what to change.
+pub const RENAMED_FIELDS: &[(&str, &str)] = &[
+    ("run.replay_address", "run.replay_addresses, a list of host:port (one per replay shard)"),
+    ("learner.validate_every_s", "learner.validate_every_updates (rounds follow the updates, not the clock)"),
+];
+
 /// The message of a removed field.
 pub const REMOVED_MESSAGE: &str = "this option was removed; delete it from the config";
 
@@ -74,6 +81,12 @@ pub fn check_removed_fields(run_file: &RunFile) -> Result<(), ConfigError> {
         let (section, field) = dotted.split_once('.').expect("section.field");
         if run_file.table.get(section).and_then(|s| s.get(field)).is_some() {
             return Err(ConfigError::new(&run_file.file, dotted, REMOVED_MESSAGE.into()));
+        }
+    }
+    for (dotted, instead) in RENAMED_FIELDS {
+        let (section, field) = dotted.split_once('.').expect("section.field");
+        if run_file.table.get(section).and_then(|s| s.get(field)).is_some() {
+            return Err(ConfigError::new(&run_file.file, dotted, format!("replaced: use {instead}")));
         }
     }
     Ok(())

@@ -153,3 +153,34 @@ fn an_actor_refuses_weights_of_another_shape_and_keeps_acting() {
     assert!(replay.terminate(), "replay exits 0 on SIGTERM");
     std::fs::remove_dir_all(&dir).ok();
 }
+
+#[test]
+fn unthrottled_actors_wait_at_the_insert_gate_so_the_replay_ratio_holds() {
+    // Two actors with no tick sleep step far faster than the learner samples: replay's insert
+    // gate must hold them at replay.samples_per_insert, so the rows inserted never run ahead of
+    // what the learner's samples allow (sample_min_size + (samples + tolerance) / ratio).
+    let _machine = shared();
+    let dir = run_dir("insert-gate");
+    let (replay_port, learner_port) = (free_port(), free_port());
+    let mut sets = tiny_sets(replay_port, learner_port);
+    sets.extend([
+        "actor.tick_sleep_ms=0".into(),
+        "replay.samples_per_insert=16.0".into(),
+        "replay.samples_per_insert_tolerance=1000.0".into(),
+        "learner.episode_budget=300".into(),
+    ]);
+    let mut run = local_sh(&dir, 2, &sets, &["--no-metrics"]);
+    finished_ok(&mut run, &dir);
+    let replay = json(&dir.join("replay-summary.json"));
+    let inserts = replay["inserts_total"].as_u64().unwrap() as f64;
+    let samples = replay["samples_total"].as_u64().unwrap() as f64;
+    let allowed = 100.0 + (samples + 1000.0) / 16.0;
+    // Slack: what the actors step between the gate closing and their seeing it (a few ticks of
+    // 2 envs each; the gate is republished within 2 ms while it holds).
+    assert!(inserts <= allowed + 200.0, "{inserts} rows inserted, {allowed} allowed by {samples} samples: {replay}");
+    assert!(samples >= 16.0 * (inserts - 100.0) - 1000.0 - 16.0 * 200.0, "the learner sampled at the ratio: {replay}");
+    let held: f64 =
+        (0..2).map(|id| json(&dir.join(format!("actor-{id}-summary.json")))["gate_wait_s"].as_f64().unwrap()).sum();
+    assert!(held > 0.0, "the unthrottled actors were held at the gate");
+    std::fs::remove_dir_all(&dir).ok();
+}

@@ -79,9 +79,11 @@ fn bounds_are_checked_with_the_field_and_range() {
     check("", &["noise.sigma_min=0"], &["noise.sigma_min", "this option was removed"]);
     check("", &["agent.guide_decay_updates=0"], &["agent.guide_decay_updates", "this option was removed"]);
     check("", &["learner.learning_rate_final_scale=0"], &["learner.learning_rate_final_scale", "(0, 1]"]);
-    let schedule = ["learner.learning_rate_final_scale=0.1", "learner.wall_time_max_s=0"];
-    check("", &schedule, &["learner.learning_rate_final_scale", "needs learner.wall_time_max_s"]);
-    check("", &["learner.learning_rate_final_scale=0.1", "learner.wall_time_max_s=60"], &[]);
+    check("", &["learner.learning_rate_final_scale=0.1", "learner.wall_time_max_s=0"], &[]);
+    let renamed = ["learner.validate_every_s", "replaced: use learner.validate_every_updates"];
+    check("", &["learner.validate_every_s=30.0"], &renamed);
+    check("", &["run.replay_address=\"127.0.0.1:1\""], &["run.replay_address", "use run.replay_addresses"]);
+    check("", &["learner.validate_every_updates=0"], &["learner.validate_every_updates", "[1, 1000000000]"]);
     check("", &["learner.final_average_rounds=101"], &["learner.final_average_rounds", "[1, 100]"]);
     check("", &["learner.final_average_margin=11"], &["learner.final_average_margin", "[-10, 10]", "got 11"]);
     check("", &["learner.final_average_margin=nan"], &["learner.final_average_margin"]);
@@ -99,7 +101,7 @@ fn the_repository_configs_load() {
     let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../configs");
     let config = RunConfig::load(&dir.join("default.toml"), &[]).unwrap_or_else(|e| panic!("{e}"));
     assert_eq!(config.agent.obs_dim, 55, "50 ranges + 3 frontier features + the previous command");
-    assert!(config.learner.validate_episodes > 0 && config.learner.wall_time_max_s > 0.0);
+    assert!(config.learner.validate_episodes > 0 && config.learner.updates_max < 10_000_000);
     let paper = RunConfig::load(&dir.join("paper.toml"), &[]).unwrap_or_else(|e| panic!("{e}"));
     assert_eq!(paper.agent.obs_dim, 50);
     assert_eq!((paper.learner.episode_budget, paper.learner.stop_mean_return), (500, 100.0));

@@ -51,7 +51,7 @@ async fn validated_run_in(
     let mut all = vec![
         "learner.wall_time_max_s=3.5",
         "learner.validate_episodes=2",
-        "learner.validate_every_s=1.0",
+        "learner.validate_every_updates=100",
         "learner.validate_rounds_kept=2",
         "episode.max_steps=20",
     ];
@@ -435,7 +435,7 @@ async fn the_time_to_target_is_recorded_and_can_stop_the_run() {
         &[
             "learner.wall_time_max_s=60",
             "learner.validate_episodes=2",
-            "learner.validate_every_s=1.0",
+            "learner.validate_every_updates=100",
             "episode.max_steps=20",
             "learner.target_coverage=0.0",
             "learner.target_collision_rate=1.0",
@@ -450,8 +450,8 @@ async fn the_time_to_target_is_recorded_and_can_stop_the_run() {
     let json = read_summary(run_dir.path());
     assert_eq!(json["stop_reason"], "target");
     let reached = &json["target"]["reached"];
-    assert!(reached["updates"].as_u64().unwrap() > 0, "{json}");
-    assert!(reached["train_seconds"].as_f64().unwrap() > 0.5, "{json}");
+    assert_eq!(reached["updates"], 100, "the first round, at learner.validate_every_updates: {json}");
+    assert!(reached["train_seconds"].as_f64().unwrap() > 0.0, "{json}");
     assert!(reached["env_steps"].as_u64().unwrap() >= 1000, "replay's inserts at the round: {json}");
     assert!(json["target"]["per_metre"].is_null(), "{json}");
     let log = std::fs::read_to_string(run_dir.path().join("validation.csv")).unwrap();

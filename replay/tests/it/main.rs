@@ -152,6 +152,36 @@ fn rate_limiter_follows_the_sample_to_insert_formula() {
 }
 
 #[test]
+fn the_insert_gate_holds_the_actors_once_rows_run_ahead_of_the_samples() {
+    let limiter = RateLimiter { samples_per_insert: 2.0, tolerance: 10.0, min_size: 5 };
+    // min_size + (samples + tolerance) / ratio, rounded down.
+    assert_eq!(limiter.inserts_allowed(0), 10);
+    assert_eq!(limiter.inserts_allowed(11), 15);
+    assert_eq!(limiter.inserts_allowed(1_000), 510);
+    let zero = RateLimiter { samples_per_insert: 0.0, tolerance: 3.0, min_size: 1 };
+    assert_eq!(zero.inserts_allowed(0), u64::MAX, "no ratio, no gate");
+
+    // The store's gate: open below the allowance, closed at it, open again once a batch is drawn.
+    let mut section = small_replay();
+    section.sample_min_size = 5;
+    section.samples_per_insert = 2.0;
+    section.samples_per_insert_tolerance = 10.0;
+    let store = ReplayStore::new(&section, OBS_DIM as u32, 7, 4);
+    let slice: Vec<Transition> = (0..9).map(|i| record(i, 0)).collect();
+    store.insert(&slice);
+    let gate = store.gate();
+    assert_eq!((gate.inserts_total, gate.inserts_allowed, gate.holds()), (9, 10, false));
+    store.insert(&[record(9, 0)]);
+    assert!(store.gate().holds(), "10 rows of 10 allowed: {:?}", store.gate());
+    let SampleOutcome::Batch(_) = store.sample(4, Duration::from_millis(10)) else { panic!("a batch") };
+    let gate = store.gate();
+    assert_eq!((gate.inserts_allowed, gate.holds()), (12, false), "4 samples allow 2 more rows");
+    let mut stale = gate;
+    stale.layout_version += 1;
+    assert!(!stale.holds(), "a gate of another layout never holds");
+}
+
+#[test]
 fn rate_limited_wait_times_out_wakes_on_insert_and_stops_on_shutdown() {
     let mut section = small_replay();
     section.sample_min_size = 100;
