@@ -24,6 +24,9 @@ pub enum GridError {
     /// Every cell is occupied.
     #[error("map `{name}`: has no free cell")]
     NoFreeCell { name: String },
+    /// Resampling to another cell size cannot give a usable grid.
+    #[error("map `{name}`: resampling from {from_m} m to {to_m} m cells {reason}")]
+    Resample { name: String, from_m: f64, to_m: f64, reason: String },
 }
 
 /// Largest side of a grid, in cells.
@@ -183,6 +186,68 @@ impl GroundTruth {
     /// Number of free cells.
     pub fn free_cell_count(&self) -> usize {
         self.occupied.iter().filter(|&&o| o == 0).count()
+    }
+
+    /// The same map on cells of `resolution_m`, keeping the origin and the name. A new cell is
+    /// occupied when any cell of `self` it overlaps (by more than a millionth of a cell) is
+    /// occupied, or when it reaches past `self`'s grid: going coarser a one-cell wall stays
+    /// closed and free space shrinks by less than a new cell along its border; going finer by a
+    /// whole factor each cell is copied onto its sub-cells. The new grid covers `self`'s extent
+    /// (rounded up to whole new cells). Errors when the grid would be empty, larger than
+    /// [`GRID_SIDE_MAX`] per side, or without a free cell.
+    pub fn resampled(&self, resolution_m: f64) -> Result<GroundTruth, GridError> {
+        let fail = |reason: String| GridError::Resample {
+            name: self.name.clone(),
+            from_m: self.resolution_m,
+            to_m: resolution_m,
+            reason,
+        };
+        if !(resolution_m.is_finite() && resolution_m > 0.0) {
+            return Err(GridError::Resolution { name: self.name.clone(), resolution_m });
+        }
+        // Old cells per new cell; the tolerance keeps exact ratios (0.1 / 0.05) from touching a
+        // neighbour through rounding.
+        let ratio = resolution_m / self.resolution_m;
+        const TOLERANCE: f64 = 1e-6;
+        let side = |cells: usize| -> f64 { (cells as f64 / ratio - TOLERANCE).ceil().max(0.0) };
+        let (width, height) = (side(self.width), side(self.height));
+        if width < 1.0 || height < 1.0 {
+            return Err(fail(format!("gives an empty grid ({width} x {height} cells)")));
+        }
+        if width > GRID_SIDE_MAX as f64 || height > GRID_SIDE_MAX as f64 {
+            return Err(fail(format!("gives {width} x {height} cells, more than {GRID_SIDE_MAX} per side")));
+        }
+        let (width, height) = (width as usize, height as usize);
+        // The old cells [first, end) under new cell k; `end` may pass the old grid (occupied).
+        let spans = |count: usize| -> Vec<(usize, usize)> {
+            (0..count)
+                .map(|k| {
+                    let first = (k as f64 * ratio + TOLERANCE).floor() as usize;
+                    let end = ((k + 1) as f64 * ratio - TOLERANCE).ceil() as usize;
+                    (first, end.max(first + 1))
+                })
+                .collect()
+        };
+        let (xs, ys) = (spans(width), spans(height));
+        let mut occupied = vec![false; width * height];
+        for (iy, &(y0, y1)) in ys.iter().enumerate() {
+            for (ix, &(x0, x1)) in xs.iter().enumerate() {
+                occupied[iy * width + ix] = x1 > self.width
+                    || y1 > self.height
+                    || (y0..y1).any(|y| self.occupied[y * self.width + x0..y * self.width + x1].iter().any(|&o| o != 0));
+            }
+        }
+        if occupied.iter().all(|&o| o) {
+            return Err(fail("leaves no free cell".into()));
+        }
+        GroundTruth::new(
+            self.name.clone(),
+            width,
+            height,
+            resolution_m,
+            [self.origin_m.x, self.origin_m.y],
+            occupied,
+        )
     }
 }
 

@@ -58,6 +58,9 @@ pub enum WorldError {
 
 /// Resolves a map name (`simple`, `obstacles`, `procedural`, or a ROS YAML path, relative to
 /// `base_dir`) to a map source for a robot of the configured radius.
+///
+/// Every map runs at `world.resolution_m`, the cell size the policy was trained at: a ROS map
+/// file of another cell size is resampled onto that grid at load ([`load_ros_map_at`]).
 pub fn load_map_source(config: &config::SimConfig, name: &str, base_dir: &Path) -> Result<env::MapSource, WorldError> {
     let radius_m = config.robot.radius_m;
     if name == "procedural" {
@@ -75,8 +78,19 @@ pub fn load_map_source(config: &config::SimConfig, name: &str, base_dir: &Path) 
     if name.ends_with(".yaml") || name.ends_with(".yml") {
         let path = PathBuf::from(name);
         let path = if path.is_absolute() { path } else { base_dir.join(path) };
-        let truth = ros_map::load_ros_map(&path)?;
+        let truth = load_ros_map_at(&path, config.world.resolution_m)?;
         return Ok(env::MapSource::Fixed(env::World::new(truth, radius_m)));
     }
     Err(WorldError::Unknown(name.into()))
+}
+
+/// Loads a ROS map file onto cells of `resolution_m`: as it is when its own resolution matches
+/// (within a millionth, bit for bit), else resampled by [`grid::GroundTruth::resampled`] (a new
+/// cell is occupied when any file cell under it is occupied or unknown; the origin is kept).
+pub fn load_ros_map_at(path: &Path, resolution_m: f64) -> Result<grid::GroundTruth, ros_map::MapFileError> {
+    let truth = ros_map::load_ros_map(path)?;
+    if (truth.resolution_m() - resolution_m).abs() <= 1e-6 * resolution_m {
+        return Ok(truth);
+    }
+    truth.resampled(resolution_m).map_err(|source| ros_map::MapFileError::Grid { file: path.into(), source })
 }

@@ -1,5 +1,6 @@
 //! Maps: the shipped ROS files equal the built-ins, files round-trip, procedural rooms are seeded
-//! and connected, and every kind of bad map file is rejected with its own message.
+//! and connected, every kind of bad map file is rejected with its own message, and a map file of
+//! another cell size is resampled onto the sim's grid (walls kept closed, free area kept).
 
 use super::{builtin, temp_dir};
 use sim::config::SimConfig;
@@ -179,4 +180,164 @@ fn procedural_rooms_are_seeded_and_every_free_region_is_one() {
 fn an_unknown_map_name_is_rejected() {
     let error = sim::load_map_source(&SimConfig::default(), "nowhere", Path::new(".")).unwrap_err();
     assert!(error.to_string().contains("expected simple, obstacles, procedural"), "{error}");
+}
+
+/// A walled `width` x `height` room of `resolution_m` cells with a one-cell wall along column
+/// `wall_column`, from bottom to top: two free halves nothing joins.
+fn split_room(width: usize, height: usize, resolution_m: f64, wall_column: usize) -> GroundTruth {
+    let occupied = (0..width * height)
+        .map(|i| {
+            let (x, y) = (i % width, i / width);
+            x == 0 || y == 0 || x + 1 == width || y + 1 == height || x == wall_column
+        })
+        .collect();
+    GroundTruth::new("split", width, height, resolution_m, [-0.3, 0.7], occupied).unwrap()
+}
+
+/// Whether the free cell nearest each of two world points lies in one free component.
+fn joined(truth: &GroundTruth, a: [f64; 2], b: [f64; 2]) -> bool {
+    let label = |p: [f64; 2]| {
+        let (ix, iy) = truth.cell_of(&nalgebra::Point2::new(p[0], p[1])).expect("inside");
+        assert!(!truth.is_occupied(truth.index(ix, iy)), "({}, {}) must be free", p[0], p[1]);
+        truth.component(truth.index(ix, iy))
+    };
+    label(a) == label(b)
+}
+
+#[test]
+fn a_one_cell_wall_stays_closed_when_a_finer_map_is_coarsened() {
+    // 0.05 m and 0.03 m maps (as robot maps come) onto the sim's 0.1 m, with the thin wall at
+    // every offset against the coarse cells.
+    for (fine_m, width) in [(0.05, 120usize), (0.03, 200)] {
+        for wall_column in 50..62 {
+            let fine = split_room(width, 60, fine_m, wall_column);
+            let wall_x = -0.3 + (wall_column as f64 + 0.5) * fine_m;
+            let (left, right) = ([wall_x - 0.5, 1.5], [wall_x + 0.5, 1.5]);
+            assert!(!joined(&fine, left, right));
+            let coarse = fine.resampled(0.1).unwrap();
+            assert_eq!(coarse.resolution_m(), 0.1);
+            assert_eq!(coarse.origin_m(), fine.origin_m(), "the origin is kept");
+            assert!(!joined(&coarse, left, right), "{fine_m} m, wall at column {wall_column}: the wall opened");
+        }
+    }
+}
+
+/// Free area (m^2) and the length (m) of the border between free and occupied cells.
+fn free_area_and_border(truth: &GroundTruth) -> (f64, f64) {
+    let r = truth.resolution_m();
+    let mut edges = 0usize;
+    for iy in 0..truth.height() as i64 {
+        for ix in 0..truth.width() as i64 {
+            if !truth.is_occupied_at(ix, iy) {
+                edges += [(1, 0), (-1, 0), (0, 1), (0, -1)]
+                    .iter()
+                    .filter(|(dx, dy)| truth.is_occupied_at(ix + dx, iy + dy))
+                    .count();
+            }
+        }
+    }
+    (truth.free_cell_count() as f64 * r * r, edges as f64 * r)
+}
+
+#[test]
+fn coarsening_keeps_the_free_area_within_a_cell_of_its_border() {
+    let procedural = SimConfig::default().world.procedural;
+    for (fine_m, seed) in [(0.05, 3u64), (0.05, 11), (0.03, 3), (0.03, 12)] {
+        let fine = sim::maps::procedural(&procedural, fine_m, seed).unwrap();
+        let coarse = fine.resampled(0.1).unwrap();
+        let (fine_area, border_m) = free_area_and_border(&fine);
+        let (coarse_area, _) = free_area_and_border(&coarse);
+        // A coarse cell is free only over free fine cells: never more free area. It loses at most
+        // the fine cells of the coarse cells that touch the border: a coarse cell's width along it.
+        assert!(coarse_area <= fine_area + 1e-9, "{fine_m} m seed {seed}: {coarse_area} > {fine_area} m^2");
+        let margin = border_m * 0.1;
+        assert!(
+            coarse_area >= fine_area - margin,
+            "{fine_m} m seed {seed}: {coarse_area} m^2 left of {fine_area} (border {border_m} m)"
+        );
+        // And the room stays one room: its largest free region keeps nearly all its area.
+        let region_m2 = |t: &GroundTruth| t.component_cells(t.largest_component()) as f64 * t.resolution_m().powi(2);
+        assert!(region_m2(&coarse) >= 0.9 * region_m2(&fine), "{fine_m} m seed {seed}: the room split");
+    }
+}
+
+#[test]
+fn refining_copies_each_cell_onto_its_sub_cells() {
+    let coarse = sim::maps::procedural(&SimConfig::default().world.procedural, 0.1, 5).unwrap();
+    let fine = coarse.resampled(0.05).unwrap();
+    assert_eq!((fine.width(), fine.height()), (2 * coarse.width(), 2 * coarse.height()));
+    for iy in 0..fine.height() {
+        for ix in 0..fine.width() {
+            assert_eq!(fine.is_occupied(fine.index(ix, iy)), coarse.is_occupied(coarse.index(ix / 2, iy / 2)));
+        }
+    }
+    // And back: the same map.
+    assert!(same_cells(&fine.resampled(0.1).unwrap(), &coarse));
+}
+
+#[test]
+fn a_map_file_of_another_cell_size_loads_onto_the_sims_grid() {
+    let dir = temp_dir("resample");
+    let procedural = SimConfig::default().world.procedural;
+    let fine = sim::maps::procedural(&procedural, 0.05, 7).unwrap();
+    let yaml = save_ros_map(&fine, &dir, "fine").unwrap();
+    let config = SimConfig::default();
+    let sim::env::MapSource::Fixed(world) = sim::load_map_source(&config, yaml.to_str().unwrap(), &dir).unwrap() else {
+        panic!("a file is a fixed map")
+    };
+    assert_eq!(world.truth.resolution_m(), config.world.resolution_m);
+    assert!(same_cells(&world.truth, &fine.resampled(0.1).unwrap()));
+    // At the file's own cell size the file loads as it is.
+    let mut at_file = SimConfig::default();
+    at_file.world.resolution_m = 0.05;
+    let sim::env::MapSource::Fixed(world) = sim::load_map_source(&at_file, "fine.yaml", &dir).unwrap() else {
+        panic!("a file is a fixed map")
+    };
+    assert!(same_cells(&world.truth, &fine));
+    std::fs::remove_dir_all(dir).unwrap();
+}
+
+#[test]
+fn a_map_file_at_the_sims_cell_size_loads_unchanged_bit_for_bit() {
+    let dir = temp_dir("no-resample");
+    let truth = sim::maps::procedural(&SimConfig::default().world.procedural, 0.1, 8).unwrap();
+    let yaml = save_ros_map(&truth, &dir, "room").unwrap();
+    let sim::env::MapSource::Fixed(world) =
+        sim::load_map_source(&SimConfig::default(), "room.yaml", &dir).unwrap()
+    else {
+        panic!("a file is a fixed map")
+    };
+    let loaded = load_ros_map(&yaml).unwrap();
+    assert_eq!(*world.truth, loaded, "the loader's grid, untouched");
+    assert_eq!(world.truth.resolution_m().to_bits(), loaded.resolution_m().to_bits());
+    // The shipped maps too.
+    for name in sim::maps::BUILTIN_MAPS {
+        let file = repo_root().join("configs/maps").join(format!("{name}.yaml"));
+        let sim::env::MapSource::Fixed(world) =
+            sim::load_map_source(&SimConfig::default(), file.to_str().unwrap(), Path::new(".")).unwrap()
+        else {
+            panic!("a file is a fixed map")
+        };
+        assert_eq!(*world.truth, load_ros_map(&file).unwrap());
+    }
+    std::fs::remove_dir_all(dir).unwrap();
+}
+
+#[test]
+fn resampling_into_nothing_is_refused_with_the_file_and_the_sizes() {
+    let dir = temp_dir("resample-bad");
+    let tiny = GroundTruth::new("tiny", 6, 6, 0.05, [0.0, 0.0], (0..36).map(|i| i % 6 == 0 || i < 6).collect())
+        .unwrap();
+    save_ros_map(&tiny, &dir, "tiny").unwrap();
+    let mut config = SimConfig::default();
+    config.world.resolution_m = 1.0;
+    let error = sim::load_map_source(&config, "tiny.yaml", &dir).unwrap_err().to_string();
+    assert!(error.contains("tiny.yaml"), "{error}");
+    assert!(error.contains("resampling from 0.05 m to 1 m cells leaves no free cell"), "{error}");
+    let error = tiny.resampled(1e9).unwrap_err().to_string();
+    assert!(error.contains("gives an empty grid"), "{error}");
+    let error = tiny.resampled(1e-6).unwrap_err().to_string();
+    assert!(error.contains("more than 8192 per side"), "{error}");
+    assert!(matches!(tiny.resampled(f64::NAN), Err(sim::grid::GridError::Resolution { .. })));
+    std::fs::remove_dir_all(dir).unwrap();
 }
