@@ -1,11 +1,13 @@
 //! `sim`: drive a scripted or random robot on a map and write the picture (paper Figure 10),
-//! render a map, export the built-in maps as ROS map_server files, or check a map file.
+//! render a map, export the built-in maps (or held-out procedural rooms, at any cell size) as ROS
+//! map_server files, or check a map file.
 //!
 //! ```text
 //! cargo run -p sim --bin sim -- drive --map obstacles --policy wander --seed 3 --out drive.png
 //! cargo run -p sim --bin sim -- render --map configs/maps/obstacles.yaml --out map.png
 //! cargo run -p sim --bin sim -- export-maps --dir configs/maps
-//! cargo run -p sim --bin sim -- check-map configs/maps/simple.yaml
+//! cargo run -p sim --bin sim -- export-maps --dir out/heldout-0.05 --heldout 20 --resolution 0.05
+//! cargo run -p sim --bin sim -- check-map configs/maps/simple.yaml --resolution 0.1
 //! ```
 
 use anyhow::{bail, Context, Result};
@@ -75,13 +77,32 @@ enum Command {
         #[arg(long, default_value_t = 3)]
         scale: usize,
     },
-    /// Write the built-in maps as ROS map_server YAML + PGM files.
+    /// Write the built-in maps as ROS map_server YAML + PGM files, or held-out procedural rooms.
     ExportMaps {
         #[arg(long, default_value = "configs/maps")]
         dir: PathBuf,
+        /// Instead of the built-in maps: the first N held-out procedural rooms of `--seed` (the
+        /// rooms `eval run --maps heldout --heldout N --seed S` draws), as heldout-<i>.yaml.
+        #[arg(long)]
+        heldout: Option<usize>,
+        /// Evaluation seed of the held-out rooms.
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        /// Cell size of the written maps, metres (default: the config's world.resolution_m).
+        #[arg(long)]
+        resolution: Option<f64>,
+        /// TOML config whose [world] (cell size, [world.procedural]) draws the maps; defaults when absent.
+        #[arg(long)]
+        config: Option<PathBuf>,
     },
     /// Load a ROS map file and print what it holds.
-    CheckMap { file: PathBuf },
+    CheckMap {
+        file: PathBuf,
+        /// Also print it resampled onto cells of this size, metres (as a sim at
+        /// world.resolution_m loads it).
+        #[arg(long)]
+        resolution: Option<f64>,
+    },
 }
 
 fn parse_pose(text: &str) -> Result<[f64; 3], String> {
@@ -188,27 +209,52 @@ fn run(cli: Cli) -> Result<()> {
                 .with_context(|| format!("writing {}", out.display()))?;
             println!("wrote {} ({} x {} cells)", out.display(), truth.width(), truth.height());
         }
-        Command::ExportMaps { dir } => {
+        Command::ExportMaps { dir, heldout, seed, resolution, config } => {
+            let (config, _) = load_config(config.as_deref())?;
+            let resolution_m = resolution.unwrap_or(config.world.resolution_m);
+            if !(resolution_m.is_finite() && resolution_m > 0.0) {
+                bail!("--resolution must be a positive number of metres, got {resolution_m}");
+            }
             std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
-            for name in sim::maps::BUILTIN_MAPS {
-                let truth = sim::maps::builtin(name, SimConfig::default().world.resolution_m).expect("built-in")?;
-                let path = sim::ros_map::save_ros_map(&truth, &dir, name)?;
-                println!("wrote {}", path.display());
+            let maps: Vec<(String, sim::grid::GroundTruth)> = match heldout {
+                None => sim::maps::BUILTIN_MAPS
+                    .iter()
+                    .map(|name| Ok((name.to_string(), sim::maps::builtin(name, resolution_m).expect("built-in")?)))
+                    .collect::<Result<_>>()?,
+                Some(count) => (0..count)
+                    .map(|i| {
+                        let room_seed = sim::seed::held_out_seed(seed, i as u64);
+                        let truth = sim::maps::procedural(&config.world.procedural, resolution_m, room_seed)
+                            .with_context(|| format!("held-out room {i} (seed {room_seed})"))?;
+                        Ok((format!("heldout-{i}"), truth))
+                    })
+                    .collect::<Result<_>>()?,
+            };
+            for (stem, truth) in &maps {
+                let path = sim::ros_map::save_ros_map(truth, &dir, stem)?;
+                println!("wrote {} ({} x {} cells of {} m)", path.display(), truth.width(), truth.height(), resolution_m);
             }
         }
-        Command::CheckMap { file } => {
+        Command::CheckMap { file, resolution } => {
             let truth = sim::ros_map::load_ros_map(&file)?;
-            println!(
-                "{}: {} x {} cells of {} m, origin ({}, {}), {} free cells, largest free region {} cells",
-                file.display(),
-                truth.width(),
-                truth.height(),
-                truth.resolution_m(),
-                truth.origin_m().x,
-                truth.origin_m().y,
-                truth.free_cell_count(),
-                truth.component_cells(truth.largest_component())
-            );
+            let describe = |truth: &sim::grid::GroundTruth| {
+                format!(
+                    "{} x {} cells of {} m, origin ({}, {}), {} free cells ({:.2} m^2), largest free region {} cells",
+                    truth.width(),
+                    truth.height(),
+                    truth.resolution_m(),
+                    truth.origin_m().x,
+                    truth.origin_m().y,
+                    truth.free_cell_count(),
+                    truth.free_cell_count() as f64 * truth.resolution_m().powi(2),
+                    truth.component_cells(truth.largest_component())
+                )
+            };
+            println!("{}: {}", file.display(), describe(&truth));
+            if let Some(r) = resolution {
+                let resampled = sim::load_ros_map_at(&file, r)?;
+                println!("{}: loaded at {r} m: {}", file.display(), describe(&resampled));
+            }
         }
     }
     Ok(())
