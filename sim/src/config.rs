@@ -152,7 +152,8 @@ pub struct WorldConfig {
     /// seeded room every episode, see `[world.procedural]`), or a path to a ROS map_server YAML
     /// file (relative paths are resolved against the config file's folder).
     pub map: String,
-    /// Cell size of the built-in and procedural maps, metres.
+    /// Cell size of the sim's grid, metres: built-in and procedural maps are made at it, a map
+    /// file of another cell size is resampled onto it at load (`sim::load_ros_map_at`).
     pub resolution_m: f64,
     /// The procedural room generator.
     pub procedural: ProceduralConfig,
