@@ -46,6 +46,11 @@ enum Command {
         /// Row label and folder, as LABEL=DIR.
         #[arg(required = true)]
         rows: Vec<String>,
+        /// One row per folder and map group instead, with the columns named here first
+        /// (comma-separated; a label gives one cell per column, split at `|`), then mean / worst
+        /// coverage, collisions, metres, %/m and steps.
+        #[arg(long)]
+        long: Option<String>,
     },
 }
 
@@ -70,7 +75,9 @@ struct RunArgs {
     #[arg(long)]
     controller: Option<String>,
     /// Comma-separated maps: simple, obstacles, heldout (procedural maps from seeds training
-    /// never uses), or ROS map .yaml files.
+    /// never uses), ROS map .yaml files, or folders of them (one group named after the folder,
+    /// `--episodes` random starts on each of its .yaml maps). A map file of another cell size
+    /// than world.resolution_m is resampled onto the sim's grid.
     #[arg(long, default_value = "simple,obstacles,heldout")]
     maps: String,
     /// Held-out procedural maps.
@@ -112,13 +119,19 @@ struct RunArgs {
 fn main() -> Result<()> {
     match Cli::parse().command {
         Command::Run(args) => run(args),
-        Command::Report { rows } => {
+        Command::Report { rows, long } => {
             let mut parsed = Vec::new();
             for row in &rows {
                 let (label, dir) = row.split_once('=').with_context(|| format!("{row}: expected LABEL=DIR"))?;
                 parsed.push((label.to_string(), PathBuf::from(dir)));
             }
-            print!("{}", eval::report::markdown(&parsed)?);
+            match long {
+                Some(columns) => {
+                    let columns: Vec<&str> = columns.split(',').map(str::trim).collect();
+                    print!("{}", eval::report::markdown_long(&columns, &parsed)?);
+                }
+                None => print!("{}", eval::report::markdown(&parsed)?),
+            }
             Ok(())
         }
         Command::Curve { episodes, out, window } => {
@@ -162,6 +175,51 @@ fn specs(args: &RunArgs, config: &SimConfig, base_dir: &Path) -> Result<Vec<Epis
                     record: record_path(args, "heldout", i, seed),
                     trace: args.trace,
                 });
+            }
+            continue;
+        }
+        // A path on the command line is read from the working directory when it is there, else
+        // from the config's folder (as world.map is).
+        let name = match Path::new(name) {
+            p if ["simple", "obstacles"].contains(&name) || !p.exists() => name.to_string(),
+            p => std::path::absolute(p).with_context(|| format!("--maps {name}"))?.to_string_lossy().to_string(),
+        };
+        let name = name.as_str();
+        let folder = if Path::new(name).is_absolute() { PathBuf::from(name) } else { base_dir.join(name) };
+        if !name.ends_with(".yaml") && !name.ends_with(".yml") && folder.is_dir() {
+            let group = folder.file_name().map(|s| s.to_string_lossy().to_string()).unwrap_or(name.into());
+            let mut files: Vec<PathBuf> = std::fs::read_dir(&folder)
+                .with_context(|| format!("--maps {name}: reading {}", folder.display()))?
+                .filter_map(|e| e.ok().map(|e| e.path()))
+                .filter(|p| p.extension().is_some_and(|x| x == "yaml" || x == "yml"))
+                .collect();
+            // heldout-2 before heldout-10: by length, then by name.
+            files.sort_by_key(|p| (p.as_os_str().len(), p.clone()));
+            if files.is_empty() {
+                bail!("--maps {name}: {} holds no .yaml map", folder.display());
+            }
+            let mut kept = 0;
+            for (j, file) in files.iter().enumerate() {
+                let text = file.to_string_lossy();
+                let source =
+                    sim::load_map_source(config, &text, base_dir).with_context(|| format!("--maps {name}: {text}"))?;
+                let map = file.file_stem().map(|s| s.to_string_lossy().to_string()).unwrap_or_default();
+                for k in 0..args.episodes {
+                    let seed =
+                        sim::seed::fixed_map_seed(args.seed, (g as u64 + 1) * 100_000 + (j * args.episodes + k) as u64);
+                    specs.push(EpisodeSpec {
+                        group: group.clone(),
+                        map: map.clone(),
+                        source: source.clone(),
+                        start_label: "random".into(),
+                        start: Start::Random,
+                        seed,
+                        figure: kept < args.figures,
+                        record: record_path(args, &group, kept, seed),
+                        trace: args.trace,
+                    });
+                    kept += 1;
+                }
             }
             continue;
         }

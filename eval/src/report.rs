@@ -1,7 +1,7 @@
 //! The README's results table from `eval run --out` folders.
 
 use crate::GroupSummary;
-use anyhow::{Context, Result};
+use anyhow::{bail, Context, Result};
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 
@@ -58,5 +58,52 @@ pub fn markdown(rows: &[(String, PathBuf)]) -> Result<String> {
             None => s.push_str(" - |\n"),
         }
     }
+    Ok(s)
+}
+
+/// One markdown row per `(label, folder)` and map group of the folder: the label split at `|`
+/// into the first `columns`, then the group (when a folder holds several), mean / worst
+/// coverage, collision rate, mean metres, coverage per metre and mean steps.
+pub fn markdown_long(columns: &[&str], rows: &[(String, PathBuf)]) -> Result<String> {
+    let mut body = String::new();
+    let mut several_groups = false;
+    let mut lines = Vec::new();
+    for (label, dir) in rows {
+        let cells: Vec<&str> = label.split('|').map(str::trim).collect();
+        if cells.len() != columns.len() {
+            bail!("row `{label}`: {} cell(s) for the {} column(s) {columns:?}", cells.len(), columns.len());
+        }
+        let groups = read_groups(dir)?;
+        several_groups |= groups.len() > 1;
+        for g in groups {
+            lines.push((cells.join(" | "), g));
+        }
+    }
+    let mut s = format!("| {} |", columns.join(" | "));
+    if several_groups {
+        s.push_str(" maps |");
+    }
+    s.push_str(" mean / worst coverage | collisions | metres | %/m | steps |\n|");
+    for _ in 0..columns.len() + usize::from(several_groups) + 5 {
+        s.push_str("---|");
+    }
+    s.push('\n');
+    for (cells, g) in lines {
+        let _ = write!(body, "| {cells} |");
+        if several_groups {
+            let _ = write!(body, " {} |", g.group);
+        }
+        let _ = writeln!(
+            body,
+            " {:.1} / {:.1} % | {:.0} % | {:.0} m | {:.2} | {:.0} |",
+            100.0 * g.coverage_mean,
+            100.0 * g.coverage_worst,
+            100.0 * g.collision_rate,
+            g.distance_mean_m,
+            g.coverage_pct_per_m,
+            g.steps_mean
+        );
+    }
+    s.push_str(&body);
     Ok(s)
 }

@@ -381,3 +381,41 @@ fn several_checkpoints_are_evaluated_as_the_mean_of_their_actors() {
     assert!(!refused.status.success());
     assert!(String::from_utf8_lossy(&refused.stderr).contains(&bad.display().to_string()));
 }
+
+#[test]
+fn a_folder_of_finer_map_files_is_one_group_run_on_the_sims_grid() {
+    let dir = tempfile::tempdir().unwrap();
+    let maps = dir.path().join("rooms-0.05");
+    std::fs::create_dir_all(&maps).unwrap();
+    let procedural = SimConfig::default().world.procedural;
+    for i in 0..2u64 {
+        let truth = sim::maps::procedural(&procedural, 0.05, sim::seed::held_out_seed(1, i)).unwrap();
+        sim::ros_map::save_ros_map(&truth, &maps, &format!("heldout-{i}")).unwrap();
+    }
+    let out = dir.path().join("out");
+    let run = eval_bin()
+        .args(["run", "--controller", "frontier-gain", "--episodes", "1", "--quiet", "--maps"])
+        .arg(&maps)
+        .args(["--set", "episode.max_steps=40", "--out"])
+        .arg(&out)
+        .output()
+        .unwrap();
+    assert!(run.status.success(), "{}", String::from_utf8_lossy(&run.stderr));
+    let csv = std::fs::read_to_string(out.join("episodes.csv")).unwrap();
+    assert_eq!(csv.lines().count(), 3, "one episode per map: {csv}");
+    assert!(csv.contains("rooms-0.05") && csv.contains("heldout-0") && csv.contains("heldout-1"), "{csv}");
+    let report = eval_bin()
+        .args(["report", "--long", "setting,controller"])
+        .arg(format!("rooms at 0.05 m|frontier-gain={}", out.display()))
+        .output()
+        .unwrap();
+    assert!(report.status.success(), "{}", String::from_utf8_lossy(&report.stderr));
+    let table = String::from_utf8_lossy(&report.stdout);
+    let lines: Vec<&str> = table.lines().collect();
+    assert_eq!(lines.len(), 3, "{table}");
+    assert!(lines[0].starts_with("| setting | controller | mean / worst coverage | collisions |"), "{table}");
+    assert!(lines[2].starts_with("| rooms at 0.05 m | frontier-gain | "), "{table}");
+    let bad = eval_bin().args(["report", "--long", "a,b"]).arg(format!("one={}", out.display())).output().unwrap();
+    assert!(!bad.status.success());
+    assert!(String::from_utf8_lossy(&bad.stderr).contains("1 cell(s) for the 2 column(s)"));
+}
