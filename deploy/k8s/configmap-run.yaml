@@ -231,6 +231,13 @@ data:
     # actors on this many validation episodes, for coverage per metre within this coverage slack.
     final_select_episodes = 200
     final_select_coverage_slack = 0.015
+    # Beyond the paper: time to target (learner-summary.json, the progress line) is the first round
+    # with this mean coverage, no collision and the frontier-gain explorer's coverage per metre on
+    # the same rooms (the strongest classical one); stop_at_target would end training there.
+    target_coverage = 0.95
+    target_collision_rate = 0.0
+    target_per_metre_of = "frontier-gain"
+    stop_at_target = false
     # Kubernetes: the address the learner binds (gRPC) and its /metrics.
     listen_address = "0.0.0.0:50062"
     metrics_address = "0.0.0.0:9401"

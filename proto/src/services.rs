@@ -112,8 +112,9 @@ pub fn wake(
 }
 
 /// Opens (or creates) the insert-gate service: the replay server publishes its
-/// [`InsertGate`] (on every change and every `replay.wait_timeout_ms`), each actor subscribes and
-/// reads the newest (history 1, so a new actor has it at once).
+/// [`InsertGate`] (on every change and at least every 50 ms), each actor subscribes and reads the
+/// newest. No history: a new actor steps until the next gate comes (at most 50 ms), and a
+/// SIGKILLed replay server leaves no sample its dead-node cleanup would have to wait for.
 pub fn gate(
     node: &Node<ipc::Service>,
     prefix: &str,
@@ -128,7 +129,7 @@ pub fn gate(
         .max_subscribers(limits.publishers())
         .max_nodes(limits.nodes())
         .subscriber_max_buffer_size(2)
-        .history_size(1)
+        .history_size(0)
         .enable_safe_overflow(true)
         .open_or_create()
         .map_err(|e| ServiceError { service: name, message: format!("{e:?}") })
