@@ -4,9 +4,9 @@
 #   deploy/soak.sh [--duration S] [--every S] [local.sh arguments...]
 #
 # Starts deploy/local.sh with the other arguments (--config, --actors, --set, --run-dir, ...;
-# default run dir runs/soak-<time>) and learner.wall_time_max_s = S + 300 (given last, so the
-# run outlives the soak; the config's other stop rules still apply: a run that ends early is
-# reported and soak.sh exits 1). Every --every seconds (default 60) it samples each process's
+# default run dir runs/soak-<time>), learner.wall_time_max_s = S + 300 and learner.updates_max
+# = 1e9 (given last, so the run outlives the soak; the config's other stop rules still apply: a
+# run that ends early is reported and soak.sh exits 1). Every --every seconds (default 60) it samples each process's
 # resident memory (VmRSS in /proc/<pid>/status, the pids from <run-dir>/pids, which local.sh
 # keeps current across restarts) into <run-dir>/soak.csv (time_s,process,pid,rss_kib). After
 # --duration seconds (default 3600) it stops local.sh with SIGINT (the ordered stop) and prints,
@@ -76,7 +76,7 @@ alive() {
 }
 
 ${launch[@]+"${launch[@]}"} bash "$root/deploy/local.sh" ${pass[@]+"${pass[@]}"} --run-dir "$run_dir" \
-  --set "learner.wall_time_max_s=$((duration_s + 300))" > "$out" 2>&1 {nap_fd}>&- &
+  --set "learner.wall_time_max_s=$((duration_s + 300))" --set learner.updates_max=1000000000 > "$out" 2>&1 {nap_fd}>&- &
 local_pid=$!
 echo "soak.sh: local.sh pid $local_pid, output $out; sampling every $every_s s for $duration_s s into $csv"
 

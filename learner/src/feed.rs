@@ -187,6 +187,33 @@ async fn resolve(
     (resolved, failures)
 }
 
+/// What the resolver task hands the merger: the entries' addresses and the failures of that pass.
+type Resolution = Arc<(BTreeMap<String, Vec<SocketAddr>>, Vec<String>)>;
+
+/// Resolves `entries` every [`RESOLVE_PERIOD`] (the first at once) in a task of its own, so a
+/// slow DNS server (each lookup bounded by the connect timeout) never holds the merger's batches;
+/// the newest resolution waits in the watch.
+async fn resolve_every_period(entries: Vec<String>, out: watch::Sender<Option<Resolution>>) {
+    let mut previous = BTreeMap::new();
+    loop {
+        let (found, failures) = resolve(&entries, &previous).await;
+        previous = found.clone();
+        if out.send(Some(Arc::new((found, failures)))).is_err() {
+            return; // the merger is gone
+        }
+        tokio::time::sleep(RESOLVE_PERIOD).await;
+    }
+}
+
+/// Aborts its task when dropped (the merger returns on many paths).
+struct AbortOnDrop(tokio::task::JoinHandle<()>);
+
+impl Drop for AbortOnDrop {
+    fn drop(&mut self) {
+        self.0.abort();
+    }
+}
+
 /// The host of a `host:port` entry when it is a DNS name (the name TLS checks), else None.
 fn dns_name(entry: &str) -> Option<String> {
     if entry.parse::<SocketAddr>().is_ok() {
@@ -204,28 +231,31 @@ pub async fn run_feed(config: FeedConfig, tx: mpsc::Sender<FeedEvent>, mut stop:
     let shards_gauge = metrics::gauge!(crate::metrics::SHARDS);
     let mut shards: Vec<Shard> = Vec::new();
     let mut shares = Shares::default();
-    let mut resolved: BTreeMap<String, Vec<SocketAddr>> = BTreeMap::new();
+    let (resolution_tx, mut resolution) = watch::channel::<Option<Resolution>>(None);
+    let _resolver = AbortOnDrop(tokio::spawn(resolve_every_period(config.replay_addresses.clone(), resolution_tx)));
     let mut resolve_failures = 0u64;
-    let mut next_resolve = Instant::now();
+    let mut applied: Option<Resolution> = None;
     let mut last_batch = Instant::now();
     let mut metrics_by_name: BTreeMap<ShardName, Arc<ShardMetrics>> = BTreeMap::new();
     loop {
         if *stop.borrow() {
             return;
         }
-        // The shard set.
-        if Instant::now() >= next_resolve {
-            next_resolve = Instant::now() + RESOLVE_PERIOD;
-            let (found, failures) = resolve(&config.replay_addresses, &resolved).await;
-            for failure in &failures {
+        // The shard set, whenever the resolver has a new resolution.
+        // (Compared by pointer: `changed()` in the wait below marks a value seen before this reads it.)
+        let current = resolution.borrow().clone();
+        let newest = current.filter(|c| !applied.as_ref().is_some_and(|a| Arc::ptr_eq(a, c)));
+        if let Some(newest) = newest {
+            applied = Some(newest.clone());
+            let (resolved, failures) = &*newest;
+            for failure in failures {
                 resolve_failures += 1;
                 if resolve_failures <= 10 || resolve_failures.is_power_of_two() {
                     tracing::warn!(entry = %failure, "run.replay_addresses: cannot resolve (kept its previous addresses)");
                 }
             }
-            resolved = found;
             let mut wanted: BTreeMap<SocketAddr, Option<String>> = BTreeMap::new();
-            for (entry, addresses) in &resolved {
+            for (entry, addresses) in resolved {
                 for address in addresses {
                     wanted.entry(*address).or_insert_with(|| dns_name(entry));
                 }
@@ -296,11 +326,15 @@ pub async fn run_feed(config: FeedConfig, tx: mpsc::Sender<FeedEvent>, mut stop:
                 let _ = tx.send(FeedEvent::Failed(give_up(&config, &shards))).await;
                 return;
             }
-            let poll = MERGE_POLL.min(next_resolve.saturating_duration_since(Instant::now()));
-            tokio::select! {
-                _ = ready.notified() => {}
-                _ = tokio::time::sleep(poll) => {}
+            let resolver_gone = tokio::select! {
+                _ = ready.notified() => false,
+                changed = resolution.changed() => changed.is_err(),
+                _ = tokio::time::sleep(MERGE_POLL) => false,
                 _ = stop.wait_for(|stop| *stop) => return,
+            };
+            if resolver_gone {
+                // The resolver ended (it only does when it panicked): keep the shards, no busy loop.
+                tokio::time::sleep(MERGE_POLL).await;
             }
             continue;
         };

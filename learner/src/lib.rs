@@ -136,7 +136,15 @@ pub async fn start(
     let message_bytes_max = config.run.grpc_message_bytes_max as usize;
     let service = LearnerService::new(weights_rx, shutdown_rx.clone(), progress.clone());
     let mut server_shutdown = shutdown_rx.clone();
-    let validator = validate::Validator::new(config.sim.clone(), &config.base_dir(), &config.learner, run_dir)?;
+    // The validator's start-up runs the target explorer's episodes (a second or so): off the
+    // async workers.
+    let validator = {
+        let (sim, base_dir, section, dir) =
+            (config.sim.clone(), config.base_dir(), config.learner.clone(), run_dir.to_path_buf());
+        tokio::task::spawn_blocking(move || validate::Validator::new(sim, &base_dir, &section, &dir))
+            .await
+            .context("the validator's start-up")??
+    };
     let priorities = if config.replay.priority_exponent > 0.0 {
         Some(priorities::spawn(transport.clone(), message_bytes_max, stop.subscribe()))
     } else {

@@ -234,20 +234,14 @@ impl GroundTruth {
             for (ix, &(x0, x1)) in xs.iter().enumerate() {
                 occupied[iy * width + ix] = x1 > self.width
                     || y1 > self.height
-                    || (y0..y1).any(|y| self.occupied[y * self.width + x0..y * self.width + x1].iter().any(|&o| o != 0));
+                    || (y0..y1)
+                        .any(|y| self.occupied[y * self.width + x0..y * self.width + x1].iter().any(|&o| o != 0));
             }
         }
         if occupied.iter().all(|&o| o) {
             return Err(fail("leaves no free cell".into()));
         }
-        GroundTruth::new(
-            self.name.clone(),
-            width,
-            height,
-            resolution_m,
-            [self.origin_m.x, self.origin_m.y],
-            occupied,
-        )
+        GroundTruth::new(self.name.clone(), width, height, resolution_m, [self.origin_m.x, self.origin_m.y], occupied)
     }
 }
 

@@ -232,7 +232,13 @@ fn run(cli: Cli) -> Result<()> {
             };
             for (stem, truth) in &maps {
                 let path = sim::ros_map::save_ros_map(truth, &dir, stem)?;
-                println!("wrote {} ({} x {} cells of {} m)", path.display(), truth.width(), truth.height(), resolution_m);
+                println!(
+                    "wrote {} ({} x {} cells of {} m)",
+                    path.display(),
+                    truth.width(),
+                    truth.height(),
+                    resolution_m
+                );
             }
         }
         Command::CheckMap { file, resolution } => {

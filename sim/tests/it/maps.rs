@@ -302,8 +302,7 @@ fn a_map_file_at_the_sims_cell_size_loads_unchanged_bit_for_bit() {
     let dir = temp_dir("no-resample");
     let truth = sim::maps::procedural(&SimConfig::default().world.procedural, 0.1, 8).unwrap();
     let yaml = save_ros_map(&truth, &dir, "room").unwrap();
-    let sim::env::MapSource::Fixed(world) =
-        sim::load_map_source(&SimConfig::default(), "room.yaml", &dir).unwrap()
+    let sim::env::MapSource::Fixed(world) = sim::load_map_source(&SimConfig::default(), "room.yaml", &dir).unwrap()
     else {
         panic!("a file is a fixed map")
     };
@@ -326,8 +325,8 @@ fn a_map_file_at_the_sims_cell_size_loads_unchanged_bit_for_bit() {
 #[test]
 fn resampling_into_nothing_is_refused_with_the_file_and_the_sizes() {
     let dir = temp_dir("resample-bad");
-    let tiny = GroundTruth::new("tiny", 6, 6, 0.05, [0.0, 0.0], (0..36).map(|i| i % 6 == 0 || i < 6).collect())
-        .unwrap();
+    let tiny =
+        GroundTruth::new("tiny", 6, 6, 0.05, [0.0, 0.0], (0..36).map(|i| i % 6 == 0 || i < 6).collect()).unwrap();
     save_ros_map(&tiny, &dir, "tiny").unwrap();
     let mut config = SimConfig::default();
     config.world.resolution_m = 1.0;
