@@ -157,6 +157,22 @@ fn record_path(args: &RunArgs, group: &str, index: usize, seed: u64) -> Option<P
     (index < args.record).then(|| out.join("recordings").join(format!("{group}-{index}-{seed}.mcap")))
 }
 
+/// The `index`th episode of `group` (figures and recordings go to the first ones), from a random
+/// start drawn by `seed`.
+fn random_start(args: &RunArgs, group: &str, map: String, source: &MapSource, seed: u64, index: usize) -> EpisodeSpec {
+    EpisodeSpec {
+        group: group.into(),
+        map,
+        source: source.clone(),
+        start_label: "random".into(),
+        start: Start::Random,
+        seed,
+        figure: index < args.figures,
+        record: record_path(args, group, index, seed),
+        trace: args.trace,
+    }
+}
+
 fn specs(args: &RunArgs, config: &SimConfig, base_dir: &Path) -> Result<Vec<EpisodeSpec>> {
     let mut specs = Vec::new();
     for (g, name) in args.maps.split(',').map(str::trim).filter(|s| !s.is_empty()).enumerate() {
@@ -164,17 +180,7 @@ fn specs(args: &RunArgs, config: &SimConfig, base_dir: &Path) -> Result<Vec<Epis
             let source = sim::load_map_source(config, "procedural", base_dir)?;
             for i in 0..args.heldout {
                 let seed = sim::seed::held_out_seed(args.seed, i as u64);
-                specs.push(EpisodeSpec {
-                    group: "heldout".into(),
-                    map: format!("heldout-{i}"),
-                    source: source.clone(),
-                    start_label: "random".into(),
-                    start: Start::Random,
-                    seed,
-                    figure: i < args.figures,
-                    record: record_path(args, "heldout", i, seed),
-                    trace: args.trace,
-                });
+                specs.push(random_start(args, "heldout", format!("heldout-{i}"), &source, seed, i));
             }
             continue;
         }
@@ -207,17 +213,7 @@ fn specs(args: &RunArgs, config: &SimConfig, base_dir: &Path) -> Result<Vec<Epis
                 for k in 0..args.episodes {
                     let seed =
                         sim::seed::fixed_map_seed(args.seed, (g as u64 + 1) * 100_000 + (j * args.episodes + k) as u64);
-                    specs.push(EpisodeSpec {
-                        group: group.clone(),
-                        map: map.clone(),
-                        source: source.clone(),
-                        start_label: "random".into(),
-                        start: Start::Random,
-                        seed,
-                        figure: kept < args.figures,
-                        record: record_path(args, &group, kept, seed),
-                        trace: args.trace,
-                    });
+                    specs.push(random_start(args, &group, map.clone(), &source, seed, kept));
                     kept += 1;
                 }
             }
@@ -245,17 +241,7 @@ fn specs(args: &RunArgs, config: &SimConfig, base_dir: &Path) -> Result<Vec<Epis
         }
         for k in 0..args.episodes {
             let seed = sim::seed::fixed_map_seed(args.seed, (g as u64 + 1) * 100_000 + k as u64);
-            specs.push(EpisodeSpec {
-                group: group.clone(),
-                map: group.clone(),
-                source: source.clone(),
-                start_label: "random".into(),
-                start: Start::Random,
-                seed,
-                figure: kept < args.figures,
-                record: record_path(args, &group, kept, seed),
-                trace: args.trace,
-            });
+            specs.push(random_start(args, &group, group.clone(), &source, seed, kept));
             kept += 1;
         }
     }
