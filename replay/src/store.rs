@@ -290,6 +290,8 @@ pub struct ReplayStore {
     shutdown: AtomicBool,
     /// Mirror of `State::inserts_total`, readable without the lock.
     inserts_total: AtomicU64,
+    /// Mirror of `State::samples_total`, so the insert gate reads both counters without the lock.
+    samples_total: AtomicU64,
     limiter: RateLimiter,
     episode_queue_max: usize,
     actors_tracked_max: usize,
@@ -412,6 +414,7 @@ impl ReplayStore {
             inserted: Condvar::new(),
             shutdown: AtomicBool::new(false),
             inserts_total: AtomicU64::new(0),
+            samples_total: AtomicU64::new(0),
             limiter: RateLimiter::from_section(replay),
             episode_queue_max: replay.episode_queue_max as usize,
             actors_tracked_max: actors_tracked_max.max(1),
@@ -489,6 +492,7 @@ impl ReplayStore {
         state.ring = restored.ring;
         state.inserts_total = restored.counters.inserts_total;
         state.samples_total = restored.counters.samples_total;
+        self.samples_total.store(state.samples_total, Ordering::Release);
         state.batches_total = restored.counters.batches_total;
         state.episodes_total = restored.counters.episodes_total;
         self.inserts_total.store(state.inserts_total, Ordering::Release);
@@ -523,14 +527,14 @@ impl ReplayStore {
         self.limiter
     }
 
-    /// The insert gate the actors of this host read: rows inserted and the most allowed now.
+    /// The insert gate the actors of this host read: rows inserted and the most allowed now
+    /// (from the counters' mirrors: the receive thread asks every pass, without the lock).
     pub fn gate(&self) -> proto::records::InsertGate {
-        let state = self.lock();
         proto::records::InsertGate {
             layout_version: proto::records::LAYOUT_VERSION,
             reserved: 0,
-            inserts_total: state.inserts_total,
-            inserts_allowed: self.limiter.inserts_allowed(state.samples_total),
+            inserts_total: self.inserts_total.load(Ordering::Acquire),
+            inserts_allowed: self.limiter.inserts_allowed(self.samples_total.load(Ordering::Acquire)),
         }
     }
 
@@ -812,6 +816,7 @@ impl ReplayStore {
             extend_f32_le(&mut weight, &weights);
         }
         state.samples_total += n as u64;
+        self.samples_total.store(state.samples_total, Ordering::Release);
         state.batches_total += 1;
         SampleOutcome::Batch(Box::new(v1::SampleBatch {
             count: n,
