@@ -173,7 +173,17 @@ fn random_start(args: &RunArgs, group: &str, map: String, source: &MapSource, se
     }
 }
 
+/// Most episodes of one map group (`--heldout`, or `--episodes` times a folder's maps): a
+/// group's start seeds are numbered within a block of this size, so larger ones would repeat.
+const GROUP_EPISODES_MAX: usize = 100_000;
+
 fn specs(args: &RunArgs, config: &SimConfig, base_dir: &Path) -> Result<Vec<EpisodeSpec>> {
+    if args.heldout > GROUP_EPISODES_MAX {
+        bail!("--heldout {}: at most {GROUP_EPISODES_MAX} held-out rooms", args.heldout);
+    }
+    if args.episodes >= GROUP_EPISODES_MAX {
+        bail!("--episodes {}: fewer than {GROUP_EPISODES_MAX} starts per map", args.episodes);
+    }
     let mut specs = Vec::new();
     for (g, name) in args.maps.split(',').map(str::trim).filter(|s| !s.is_empty()).enumerate() {
         if name == "heldout" {
@@ -203,6 +213,14 @@ fn specs(args: &RunArgs, config: &SimConfig, base_dir: &Path) -> Result<Vec<Epis
             files.sort_by_key(|p| (p.as_os_str().len(), p.clone()));
             if files.is_empty() {
                 bail!("--maps {name}: {} holds no .yaml map", folder.display());
+            }
+            if files.len().saturating_mul(args.episodes) >= GROUP_EPISODES_MAX {
+                bail!(
+                    "--maps {name}: {} maps x --episodes {} is {} episodes, more than a group's {GROUP_EPISODES_MAX}",
+                    files.len(),
+                    args.episodes,
+                    files.len().saturating_mul(args.episodes)
+                );
             }
             let mut kept = 0;
             for (j, file) in files.iter().enumerate() {

@@ -270,6 +270,13 @@ fn cli_rejects_bad_input_with_a_clear_message() {
     let missing = eval_bin().args(["run", "--run", "/nonexistent/run", "--quiet"]).output().unwrap();
     assert!(!missing.status.success());
     assert!(String::from_utf8_lossy(&missing.stderr).contains("/nonexistent/run"));
+    // A group's start seeds are numbered within a block: more episodes than it holds are refused.
+    for (flag, value) in [("--heldout", "100001"), ("--episodes", "100000")] {
+        let big = eval_bin().args(["run", "--controller", "random", "--quiet", flag, value]).output().unwrap();
+        assert!(!big.status.success());
+        let err = String::from_utf8_lossy(&big.stderr);
+        assert!(err.contains(flag) && err.contains("100000"), "{err}");
+    }
 }
 
 #[test]

@@ -502,6 +502,15 @@ impl Env {
             };
             let Some(goal) = choice else {
                 f.goal = None;
+                // Nothing left to go to but frontiers this episode dropped or closed off (a
+                // robot wedged beside a box can close every way out): forget those and choose
+                // again, rather than say "explored" to a robot that has seen a quarter of it.
+                if f.planner.has_dropped_cells() {
+                    f.planner.clear_blacklist();
+                    f.planner.update(&self.map);
+                    f.progress.reset();
+                    continue;
+                }
                 break;
             };
             // A cluster's goal is its cell nearest the robot, so it moves as the robot does: the

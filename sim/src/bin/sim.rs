@@ -18,6 +18,9 @@ use sim::env::{Env, MapSource, Start};
 use sim::robot::pose;
 use std::path::{Path, PathBuf};
 
+/// Most held-out rooms one `export-maps` writes (they are built in memory first).
+const HELDOUT_EXPORT_MAX: usize = 10_000;
+
 #[derive(Parser)]
 #[command(name = "sim", about = "The exploration simulator: drive, render and check maps")]
 struct Cli {
@@ -214,6 +217,9 @@ fn run(cli: Cli) -> Result<()> {
             let resolution_m = resolution.unwrap_or(config.world.resolution_m);
             if !(resolution_m.is_finite() && resolution_m > 0.0) {
                 bail!("--resolution must be a positive number of metres, got {resolution_m}");
+            }
+            if let Some(count) = heldout.filter(|&n| n > HELDOUT_EXPORT_MAX) {
+                bail!("--heldout {count}: at most {HELDOUT_EXPORT_MAX} rooms per export");
             }
             std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
             let maps: Vec<(String, sim::grid::GroundTruth)> = match heldout {

@@ -133,7 +133,14 @@ impl Planner {
     pub fn clear_blacklist(&mut self) {
         self.blacklisted.fill(false);
         self.closed.fill(false);
+        self.dropped = false;
         self.grid_changed = true;
+    }
+
+    /// Whether this episode blacklisted or closed any cell (since the last
+    /// [`Planner::clear_blacklist`]).
+    pub fn has_dropped_cells(&self) -> bool {
+        self.dropped
     }
 
     /// Closes the first `metres` of `path` beyond its first cell (where the robot stands) for the
@@ -152,6 +159,7 @@ impl Planner {
             self.closed[c] = true;
             self.traversable[c] = false;
             self.grid_changed = true;
+            self.dropped = true;
         }
     }
 
@@ -165,5 +173,6 @@ impl Planner {
                 self.blacklisted[y as usize * self.width + x as usize] = true;
             }
         }
+        self.dropped = true;
     }
 }

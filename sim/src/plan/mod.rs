@@ -105,6 +105,8 @@ pub struct Planner {
     traversable: Vec<bool>,
     blacklisted: Vec<bool>,
     closed: Vec<bool>,
+    /// Whether any cell is blacklisted or closed (since the last `clear_blacklist`).
+    dropped: bool,
     /// Per search: `passable` of every cell (traversable, or the start's escape area).
     passable: Vec<bool>,
     /// Whether a cell is off the grid's edge (all 8 neighbours on the grid).
@@ -173,6 +175,7 @@ impl Planner {
             traversable: vec![false; n],
             blacklisted: vec![false; n],
             closed: vec![false; n],
+            dropped: false,
             passable: vec![false; n],
             inner: (0..n)
                 .map(|c| {

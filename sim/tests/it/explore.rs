@@ -490,6 +490,35 @@ fn a_dropped_frontier_takes_its_drop_radius_of_planning_cells_with_it() {
 }
 
 #[test]
+fn frontiers_left_only_among_the_dropped_ones_are_given_back_not_reported_as_none() {
+    // A robot standing still in the middle of the 8 m room drops one frontier after another (4
+    // steps each, 10 planning cells around each): within the 95 steps (a bump at 100 identical
+    // poses) every frontier it can see is dropped. The room is a quarter seen, so the features must keep pointing somewhere: once
+    // nothing but dropped frontiers is left, the episode's drops are forgotten.
+    let (mut config, start) = standing_still();
+    config.observation.frontier_stall_steps = 4;
+    config.observation.frontier_drop_radius_cells = 10;
+    config.episode.max_steps = 300;
+    let mut env = Env::with_map(&config, open_room(8.0, 8.0));
+    env.reset(1, &start).unwrap();
+    let mut seen = std::collections::BTreeSet::new();
+    for step in 1..=95u32 {
+        env.step([0.0, 0.0]).unwrap();
+        let f = env.frontier_observation().unwrap();
+        assert_ne!(
+            f,
+            sim::config::NO_FRONTIER_FEATURES.as_slice(),
+            "step {step}: no frontier at {:.2} coverage",
+            env.coverage()
+        );
+        seen.insert(f.iter().map(|x| x.to_bits()).collect::<Vec<_>>());
+    }
+    assert!(env.coverage() < 0.9, "the robot saw only from where it stands: {}", env.coverage());
+    // The goal moved on several times (the stall rule kept dropping them) and came back round.
+    assert!(seen.len() >= 3, "features {seen:?}");
+}
+
+#[test]
 fn goal_progress_counts_periods_without_5_cm_of_progress() {
     let mut p = GoalProgress::default();
     // The first finite distance is progress; an unreachable goal never is.

@@ -3,7 +3,9 @@
 //! any change of the frontier features, of an explorer's choices or of an episode fails here.
 //! The env runs configs/default.toml's sim sections as of that change (copied below, so a
 //! retuned default.toml does not move the hashes); on a mismatch the message holds the whole
-//! computed table, to paste here only where a change of behaviour is meant.
+//! computed table, to paste here only where a change of behaviour is meant. Changed since: three
+//! episodes that end at the step limit (procedural/9, obstacles/1, nearest/procedural/4), by
+//! the rule that gives back an episode's dropped frontiers once only those are left.
 
 use benchkit::wander;
 use rand::{Rng, SeedableRng};
@@ -253,7 +255,7 @@ const DEFAULT_EPISODES: &[(&str, u64, u32)] = &[
     ("procedural/6", 0x09a742f21e1a84cf, 183),
     ("procedural/7", 0x8a1c59e874bafafe, 203),
     ("procedural/8", 0x5e3cb580233801c6, 154),
-    ("procedural/9", 0x30d2d582daa9a2e4, 300),
+    ("procedural/9", 0x8ee6c566747e7a34, 300),
     ("procedural/10", 0xe04244455aaa7159, 273),
     ("procedural/11", 0x4d3d18996950a57c, 247),
     ("procedural/12", 0xca82f06c753dbb30, 266),
@@ -277,7 +279,7 @@ const DEFAULT_EPISODES: &[(&str, u64, u32)] = &[
     ("procedural/30", 0xe9bb3cdf6ff477ed, 147),
     ("procedural/31", 0xe11be19891876af4, 163),
     ("procedural/32", 0xf8b059c3477657cb, 218),
-    ("obstacles/1", 0x519e6ddd4366f7d0, 300),
+    ("obstacles/1", 0x430a2f685a5cc6fc, 300),
     ("obstacles/2", 0xf3adc960adeaed19, 198),
     ("obstacles/3", 0xf689e1ecb5dcb3c7, 244),
     ("obstacles/4", 0xb34022a92dd12366, 300),
@@ -289,7 +291,7 @@ const DEFAULT_EPISODES: &[(&str, u64, u32)] = &[
     ("nearest/procedural/1", 0xa35c9866a020feb2, 147),
     ("nearest/procedural/2", 0xe2f107539c6a6e52, 300),
     ("nearest/procedural/3", 0x7f6bbe1b37855459, 169),
-    ("nearest/procedural/4", 0x7936de1b8dcb7355, 300),
+    ("nearest/procedural/4", 0xa8eaeaa4c1b0b8df, 300),
     ("nearest/obstacles/5", 0x4d713df5e8632e1b, 258),
 ];
 
