@@ -208,13 +208,13 @@ data:
     # Weights broadcast and checkpoint every this many updates.
     broadcast_every_updates = 50
     checkpoint_every_updates = 20000
-    # Beyond the paper: a budget of updates (200,000 = 1.25 M env steps at the ratio above), the
+    # Beyond the paper: a budget of updates (300,000 = 1.88 M env steps at the ratio above), the
     # episode rules out of reach (returns here are not the paper's), no wall-time limit (0); both
     # learning rates fall linearly with the updates to learning_rate_final_scale at updates_max.
     episode_budget = 1000000
     stop_mean_return = 1.0e9
     stop_window_episodes = 50
-    updates_max = 200000
+    updates_max = 300000
     wall_time_max_s = 0.0
     learning_rate_final_scale = 0.1
     # Beyond the paper: validation rounds keep policies: episodes per round (unseen rooms), updates
@@ -222,6 +222,9 @@ data:
     validate_episodes = 48
     validate_every_updates = 8000
     validate_metre_cost = 0.001
+    # Beyond the paper: a quarter of the validation rooms drawn without boxes (training's always
+    # have some), so a policy that works only among obstacles is not kept or picked.
+    validate_empty_share = 0.25
     validate_rounds_kept = 30
     # The mean of the actor over the last this many rounds goes to <run-dir>/average/ if it validates
     # within final_average_margin of the best round's score (else average-rejected/).

@@ -6,6 +6,10 @@
 //! `learner.validate_rounds_kept` > 0 every round's policy is also kept, the newest N, in
 //! `<run-dir>/rounds/` (to compare rounds, or another selection rule, offline with `eval`).
 //!
+//! With `learner.validate_empty_share` > 0 and procedural rooms, that share of the rooms (spread
+//! evenly over the indices) is drawn with no boxes: the rooms of training always have some, and
+//! a policy that turned lazy in open space would otherwise pass.
+//!
 //! Score = mean coverage - share of episodes with a collision - `learner.validate_metre_cost` x
 //! mean metres driven (0 by default: coverage alone).
 //!
@@ -184,10 +188,10 @@ pub fn pick_final(candidates: &[Validation], coverage_slack: f64) -> Option<(Vec
 }
 
 /// The coverage per metre (percent per metre) of explorer `name` on the validation rooms.
-fn explorer_per_metre(sim: &SimConfig, source: &MapSource, seeds: &[u64], name: &str) -> Result<f64> {
-    let results: Vec<Result<(f64, f64)>> = seeds
+fn explorer_per_metre(sim: &SimConfig, rooms: &[Room], name: &str) -> Result<f64> {
+    let results: Vec<Result<(f64, f64)>> = rooms
         .par_iter()
-        .map(|&seed| {
+        .map(|&Room { seed, ref source }| {
             let mut env = Env::new(sim, source.clone())?;
             let mut explorer = sim::explore::by_name(name, &env).with_context(|| {
                 format!("learner.target_per_metre_of: no explorer \"{name}\" (one of {:?})", sim::explore::EXPLORERS)
@@ -211,12 +215,42 @@ fn explorer_per_metre(sim: &SimConfig, source: &MapSource, seeds: &[u64], name: 
     Ok(per_metre)
 }
 
+/// One validation episode: its seed and the world it is drawn from.
+#[derive(Debug, Clone)]
+struct Room {
+    seed: u64,
+    source: MapSource,
+}
+
+/// The validation episodes of `indices`: `empty_share` of them (spread evenly; with procedural
+/// rooms only) in rooms drawn without boxes (`learner.validate_empty_share`).
+fn validation_rooms(source: &MapSource, indices: std::ops::Range<u64>, empty_share: f64) -> Vec<Room> {
+    let empty = match source {
+        MapSource::Procedural { config, resolution_m } if empty_share > 0.0 => Some(MapSource::Procedural {
+            config: sim::config::ProceduralConfig { obstacle_density: 0.0, ..config.clone() },
+            resolution_m: *resolution_m,
+        }),
+        _ => None,
+    };
+    let start = indices.start;
+    indices
+        .map(|i| {
+            let k = (i - start) as f64;
+            let is_empty = ((k + 1.0) * empty_share).floor() > (k * empty_share).floor();
+            let source = match &empty {
+                Some(empty) if is_empty => empty.clone(),
+                _ => source.clone(),
+            };
+            Room { seed: seed::validation_seed(i), source }
+        })
+        .collect()
+}
+
 /// Runs validation rounds on schedule and keeps the best policy.
 pub struct Validator {
     sim: SimConfig,
-    source: MapSource,
-    seeds: Vec<u64>,
-    final_seeds: Vec<u64>,
+    rooms: Vec<Room>,
+    final_rooms: Vec<Room>,
     /// Updates between rounds.
     every: u64,
     metre_cost: f64,
@@ -239,14 +273,15 @@ impl Validator {
             return Ok(None);
         }
         let source = sim::load_map_source(&sim, &sim.world.map, base_dir).context("validation map")?;
-        let seeds: Vec<u64> = (0..episodes as u64).map(seed::validation_seed).collect();
+        let share = learner.validate_empty_share;
+        let rooms = validation_rooms(&source, 0..episodes as u64, share);
         // The final selection's rooms: indices far above any round's (at most 10,000).
         let first = seed::FINAL_SELECTION_SEED_INDEX;
-        let final_seeds = (first..first + learner.final_select_episodes as u64).map(seed::validation_seed).collect();
+        let final_rooms = validation_rooms(&source, first..first + learner.final_select_episodes as u64, share);
         let per_metre = if learner.target_per_metre_of.is_empty() {
             None
         } else {
-            Some(explorer_per_metre(&sim, &source, &seeds, &learner.target_per_metre_of)?)
+            Some(explorer_per_metre(&sim, &rooms, &learner.target_per_metre_of)?)
         };
         let target =
             Target { coverage: learner.target_coverage, collision_rate: learner.target_collision_rate, per_metre };
@@ -263,9 +298,8 @@ impl Validator {
         }
         Ok(Some(Self {
             sim,
-            source,
-            seeds,
-            final_seeds,
+            rooms,
+            final_rooms,
             every: learner.validate_every_updates,
             metre_cost: learner.validate_metre_cost,
             rounds_kept: learner.validate_rounds_kept as usize,
@@ -311,20 +345,20 @@ impl Validator {
 
     /// Runs the round's episodes (in parallel) for `policy`.
     pub fn evaluate(&self, policy: &Policy) -> Result<Validation> {
-        self.evaluate_on(&self.seeds, policy, &|| {})
+        self.evaluate_on(&self.rooms, policy, &|| {})
     }
 
     /// Runs the final selection's episodes (`learner.final_select_episodes`, in parallel) for
     /// `policy`, calling `episode_done` after each.
     pub fn evaluate_final(&self, policy: &Policy, episode_done: &(dyn Fn() + Sync)) -> Result<Validation> {
-        self.evaluate_on(&self.final_seeds, policy, episode_done)
+        self.evaluate_on(&self.final_rooms, policy, episode_done)
     }
 
-    fn evaluate_on(&self, seeds: &[u64], policy: &Policy, episode_done: &(dyn Fn() + Sync)) -> Result<Validation> {
-        let results: Vec<Result<(f64, bool, f64)>> = seeds
+    fn evaluate_on(&self, rooms: &[Room], policy: &Policy, episode_done: &(dyn Fn() + Sync)) -> Result<Validation> {
+        let results: Vec<Result<(f64, bool, f64)>> = rooms
             .par_iter()
-            .map(|&seed| {
-                let mut env = Env::new(&self.sim, self.source.clone())?;
+            .map(|&Room { seed, ref source }| {
+                let mut env = Env::new(&self.sim, source.clone())?;
                 let mut controller = PolicyController::new(policy.clone());
                 let stats = sim::explore::run_episode(&mut env, seed, &Start::Random, &mut controller)?;
                 episode_done();
@@ -404,6 +438,42 @@ mod tests {
 
     fn v(coverage_mean: f64, collision_rate: f64, metres_mean: f64) -> Validation {
         Validation { coverage_mean, coverage_worst: coverage_mean, collision_rate, metres_mean, score: 0.0 }
+    }
+
+    #[test]
+    fn an_empty_share_of_the_procedural_validation_rooms_has_no_boxes_spread_evenly() {
+        let config = sim::config::ProceduralConfig::default();
+        let procedural = MapSource::Procedural { config: config.clone(), resolution_m: 0.1 };
+        let empty = |rooms: &[Room]| -> Vec<bool> {
+            rooms
+                .iter()
+                .map(|r| match &r.source {
+                    MapSource::Procedural { config, .. } => config.obstacle_density == 0.0,
+                    MapSource::Fixed(_) => false,
+                })
+                .collect()
+        };
+        let rooms = validation_rooms(&procedural, 0..48, 0.25);
+        let flags = empty(&rooms);
+        assert_eq!(flags.iter().filter(|&&e| e).count(), 12);
+        assert!(flags.chunks(4).all(|c| c == [false, false, false, true]), "{flags:?}");
+        // The same seeds as without the share, and the rest of the room rules as configured.
+        let plain = validation_rooms(&procedural, 0..48, 0.0);
+        assert!(empty(&plain).iter().all(|&e| !e) && config.obstacle_density > 0.0);
+        assert!(rooms.iter().zip(&plain).all(|(a, b)| a.seed == b.seed));
+        match &rooms[3].source {
+            MapSource::Procedural { config: c, .. } => {
+                assert_eq!(*c, sim::config::ProceduralConfig { obstacle_density: 0.0, ..config.clone() })
+            }
+            MapSource::Fixed(_) => panic!("a procedural room"),
+        }
+        // The final selection's rooms start far above the rounds' and follow the same rule.
+        let first = seed::FINAL_SELECTION_SEED_INDEX;
+        assert_eq!(empty(&validation_rooms(&procedural, first..first + 8, 0.5)), [false, true].repeat(4));
+        // Every room empty at 1; a fixed map has no boxes to take away.
+        assert!(empty(&validation_rooms(&procedural, 0..5, 1.0)).iter().all(|&e| e));
+        let world = sim::env::World::new(sim::maps::builtin("obstacles", 0.1).unwrap().unwrap(), 0.18);
+        assert!(empty(&validation_rooms(&MapSource::Fixed(world), 0..8, 0.5)).iter().all(|&e| !e));
     }
 
     #[test]

@@ -447,6 +447,10 @@ pub struct LearnerSection {
     /// 0 coverage alone picks the best policy; a small cost prefers, among policies that see as
     /// much, the one that drives less, 1/m.
     pub validate_metre_cost: f64,
+    /// With procedural rooms: this share of the validation rooms (rounds, target and final
+    /// selection alike, every round the same ones) is drawn without boxes, so a policy that
+    /// works only among obstacles is not picked; 0 = off, fraction.
+    pub validate_empty_share: f64,
     /// Keep every validation round's checkpoint, the newest this many, in `<run-dir>/rounds/`
     /// (0 = off: only the best, in `best/`), so rounds can be compared offline with `eval`,
     /// count.
@@ -511,6 +515,7 @@ impl Default for LearnerSection {
             validate_episodes: 0,
             validate_every_updates: 10_000,
             validate_metre_cost: 0.0,
+            validate_empty_share: 0.0,
             validate_rounds_kept: 0,
             final_average_rounds: 1,
             final_average_margin: 0.05,
@@ -557,6 +562,7 @@ impl LearnerSection {
         range_f64("learner.final_average_margin", self.final_average_margin, -10.0, 10.0)?;
         range_u64("learner.final_select_episodes", self.final_select_episodes as u64, 0, 10_000)?;
         range_f64("learner.final_select_coverage_slack", self.final_select_coverage_slack, 0.0, 1.0)?;
+        range_f64("learner.validate_empty_share", self.validate_empty_share, 0.0, 1.0)?;
         range_f64("learner.target_coverage", self.target_coverage, 0.0, 1.0)?;
         range_f64("learner.target_collision_rate", self.target_collision_rate, 0.0, 1.0)?;
         check("learner.stop_at_target", !self.stop_at_target || self.validate_episodes > 0, || {

@@ -89,6 +89,7 @@ fn bounds_are_checked_with_the_field_and_range() {
     check("", &["learner.final_average_margin=nan"], &["learner.final_average_margin"]);
     check("", &["learner.final_select_episodes=10001"], &["learner.final_select_episodes", "[0, 10000]"]);
     check("", &["learner.final_select_coverage_slack=-0.1"], &["learner.final_select_coverage_slack", "[0, 1]"]);
+    check("", &["learner.validate_empty_share=1.5"], &["learner.validate_empty_share", "[0, 1]", "got 1.5"]);
     let select = ["learner.final_select_episodes=10", "learner.validate_episodes=0"];
     check("", &select, &["learner.final_select_episodes", "needs learner.validate_episodes"]);
     let average = ["learner.final_average_rounds=2", "learner.validate_episodes=0"];
