@@ -51,6 +51,9 @@ data:
     # Beyond the paper: a collision monitor slows v before the arc comes within this many metres of
     # a laser return, as a mobile base's does (0 = off, as in configs/paper.toml).
     safety_margin_m = 0.04
+    # Beyond the paper: after 4 periods held back by that monitor (under 1 cm moved), the base turns
+    # away from the nearest return and drives on, as a base's recovery does (0 = off).
+    recovery_after_held_steps = 4
 
     [laser]
     # Hokuyo URG-04LX: 50 beams, range (m), field of view (degrees), Gaussian range noise (m, off).

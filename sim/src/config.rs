@@ -207,6 +207,12 @@ pub struct RobotConfig {
     /// (halving, down to v_min) until the arc it would drive keeps this far beyond its radius
     /// from every point the latest scan hit, as a mobile base's collision monitor does. Metres.
     pub safety_margin_m: f64,
+    /// Recovery (0 = off, the paper): after this many periods in a row in which the safety layer
+    /// held back a commanded drive and the robot moved under 1 cm, the base turns on the spot
+    /// away from the nearest return until a straight arc at full speed is clear (half a turn at
+    /// most), then drives it: a base's recovery behaviour for a robot pinned beside a box.
+    /// Needs the safety layer. Periods.
+    pub recovery_after_held_steps: u32,
 }
 
 /// `[laser]`: the Hokuyo URG-04LX-UG01 model.
@@ -325,6 +331,7 @@ impl Default for RobotConfig {
             step_s: 1.0,
             substep_s: 0.05,
             safety_margin_m: 0.0,
+            recovery_after_held_steps: 0,
         }
     }
 }
@@ -530,6 +537,13 @@ impl SimConfig {
         c.range("robot.w_max_radps", r.w_max_radps, 0.0, 10.0);
         c.range_open_low("robot.substep_s", r.substep_s, 0.0, 1.0);
         c.range("robot.safety_margin_m", r.safety_margin_m, 0.0, 1.0);
+        c.range_u32("robot.recovery_after_held_steps", r.recovery_after_held_steps, 0, 1000);
+        if r.recovery_after_held_steps > 0 && r.safety_margin_m <= 0.0 {
+            c.fail(
+                "robot.recovery_after_held_steps",
+                "needs robot.safety_margin_m > 0 (the safety layer that holds the robot)".into(),
+            );
+        }
         c.range_open_low("robot.step_s", r.step_s, 0.0, 60.0);
         if r.step_s / r.substep_s > 10_000.0 {
             c.fail("robot.step_s", format!("must be at most 10000 sub-steps of robot.substep_s ({})", r.substep_s));

@@ -190,6 +190,10 @@ pub struct Env {
     substeps: u32,
     pose: Pose,
     same_pose_run: u32,
+    /// Periods in a row the safety layer held the robot (`robot.recovery_after_held_steps`).
+    held_run: u32,
+    /// A recovery under way: the turn's direction and the turning periods left.
+    recovery: Option<(f64, u32)>,
     started: bool,
     reachable_cells: u32,
     ranges_m: Vec<f64>,
@@ -263,6 +267,8 @@ impl Env {
             map,
             pose: Pose::identity(),
             same_pose_run: 1,
+            held_run: 0,
+            recovery: None,
             started: false,
             reachable_cells: 1,
             ranges_m: vec![config.laser.max_range_m; beams],
@@ -301,6 +307,8 @@ impl Env {
         self.reachable_cells = truth.component_cells(start_component);
         self.map.reset_for(truth, start_component, truth_changed);
         self.same_pose_run = 1;
+        self.held_run = 0;
+        self.recovery = None;
         self.path.clear();
         self.path.push(self.pose);
         self.episode = EpisodeStats::default();
@@ -410,6 +418,35 @@ impl Env {
         let at = self.observation.len() - PREVIOUS_ACTION_FEATURES;
         self.observation[at] = (v_mps / robot.v_max_mps.abs().max(1e-9)) as f32;
         self.observation[at + 1] = (w_radps / robot.w_max_radps.abs().max(1e-9)) as f32;
+    }
+
+    /// The recovery's command this period, if one is due or under way (see
+    /// `RobotConfig::recovery_after_held_steps`): turn on the spot away from the nearest return
+    /// while a straight arc at full speed is blocked, then drive it once.
+    fn recovery_command(&mut self) -> Option<(f64, f64)> {
+        let robot = &self.config.robot;
+        let after = robot.recovery_after_held_steps;
+        if self.recovery.is_none() && (after == 0 || self.held_run < after) {
+            return None;
+        }
+        let (v_max, w_max, margin) = (robot.v_max_mps, robot.w_max_radps, robot.safety_margin_m);
+        let (sign, left) = match self.recovery {
+            Some(state) => state,
+            None => {
+                // Away from the nearest return: it lies at a positive offset (left), turn right.
+                let nearest = (0..self.ranges_m.len()).min_by(|&a, &b| self.ranges_m[a].total_cmp(&self.ranges_m[b]));
+                let offset = nearest.map_or(0.0, |k| self.layout.offset_rad(k));
+                let turns = (std::f64::consts::PI / (w_max * robot.step_s).max(1e-9)).ceil() as u32;
+                self.held_run = 0;
+                (if offset > 0.0 { -1.0 } else { 1.0 }, turns)
+            }
+        };
+        if crate::follow::arc_is_clear(self, v_max, 0.0, margin) || left == 0 {
+            self.recovery = None;
+            return Some((v_max, 0.0));
+        }
+        self.recovery = Some((sign, left - 1));
+        Some((robot.v_min_mps.max(0.0), sign * w_max))
     }
 
     /// The safety layer: `v` halved (at most four times, then v_min) until the arc is clear.
@@ -564,10 +601,13 @@ impl Env {
         let v = v.clamp(robot.v_min_mps, robot.v_max_mps);
         let w = w.clamp(-robot.w_max_radps, robot.w_max_radps);
         self.set_previous_action(v, w);
-        let v = if self.config.robot.safety_margin_m > 0.0 { self.safe_speed(v, w) } else { v };
+        let (v_command, w) = self.recovery_command().unwrap_or((v, w));
+        let v = if self.config.robot.safety_margin_m > 0.0 { self.safe_speed(v_command, w) } else { v_command };
         let robot = &self.config.robot;
         let before = self.pose;
         let motion = drive(&mut self.pose, v, w, robot.step_s, self.substeps, &self.world.truth, &self.world.collision);
+        let held = v_command > 0.05 && v < 0.5 * v_command && motion.distance_m < 0.01;
+        self.held_run = if held { self.held_run + 1 } else { 0 };
         self.same_pose_run = if self.pose == before { self.same_pose_run + 1 } else { 1 };
         self.path.push(self.pose);
         let explored = self.scan();

@@ -30,6 +30,7 @@ fn the_shipped_configs_parse() {
     let mut expected = SimConfig::default();
     expected.world.map = "procedural".into();
     expected.robot.safety_margin_m = 0.04;
+    expected.robot.recovery_after_held_steps = 4;
     expected.reward = sim::config::RewardConfig {
         k_linear: -0.8,
         q_angular: -0.2,

@@ -331,6 +331,39 @@ fn the_safety_layer_stops_the_robot_before_a_wall() {
 }
 
 #[test]
+fn a_robot_the_safety_layer_holds_is_turned_away_and_driven_on_by_the_recovery() {
+    // Full speed at a wall 2.5 cm beyond the robot's disk for 30 periods, with a trace of turn
+    // that alternates (so the poses differ and no bump ends it, as with a policy pushing on):
+    // without the recovery the layer holds the robot all along; with it the base turns on the
+    // spot away from the wall after 4 held periods and drives on, never touching the wall.
+    for after in [0, 4] {
+        let mut config = SimConfig::default();
+        config.robot.safety_margin_m = 0.04;
+        config.robot.recovery_after_held_steps = after;
+        config.episode.max_steps = 30;
+        let mut env = Env::with_map(&config, open_room(6.0, 4.0));
+        env.reset(1, &Start::Pose(sim::robot::pose(0.205, 2.0, std::f64::consts::PI))).unwrap();
+        let mut k = 0;
+        while env.episode().end.is_none() {
+            k += 1;
+            env.step([0.4, if k % 2 == 0 { 0.001 } else { -0.001 }]).unwrap();
+        }
+        assert_eq!(env.episode().blocked_steps, 0, "recovery {after}: never in contact");
+        if after == 0 {
+            assert_eq!(env.episode().end, Some(EndReason::StepLimit));
+            assert!(env.episode().distance_m < 0.05, "held: {} m", env.episode().distance_m);
+        } else {
+            assert_eq!(env.episode().end, Some(EndReason::StepLimit), "no bump: {:?}", env.episode());
+            assert!(env.episode().distance_m > 1.0, "drove on: {} m", env.episode().distance_m);
+        }
+    }
+    let mut bad = SimConfig::default();
+    bad.robot.recovery_after_held_steps = 4;
+    let error = bad.validate("run.toml").unwrap_err().to_string();
+    assert!(error.contains("robot.recovery_after_held_steps") && error.contains("safety_margin_m"), "{error}");
+}
+
+#[test]
 fn frontier_progress_rewards_heading_for_the_frontier() {
     let mut config = SimConfig::default();
     config.observation.frontier = true;
