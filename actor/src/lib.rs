@@ -116,6 +116,8 @@ pub fn transition(
     record
 }
 
+/// Seconds without any replay server's gate before the actor says it is waiting for one.
+const NO_GATE_LOG_AFTER_S: f64 = 5.0;
 /// How long a held actor sleeps between looks at the gate.
 const GATE_POLL: std::time::Duration = std::time::Duration::from_millis(1);
 
@@ -129,8 +131,11 @@ struct Gate {
 }
 
 impl Gate {
-    /// Takes the newest gate off `subscriber`; whether it holds the envs now. A gate older than
-    /// [`records::GATE_STALE`] (its server stopped) and none at all never hold.
+    /// Takes the newest gate off `subscriber`; whether it holds the envs now. Before the first
+    /// gate the replay server is not up (it creates its transition subscriber with the gate), so
+    /// rows published then would reach no one: that holds. A gate older than
+    /// [`records::GATE_STALE`] (its server stopped since) never holds, so a replay server that
+    /// dies mid-run does not stop the actors.
     fn holds(
         &mut self,
         subscriber: &iceoryx2::port::subscriber::Subscriber<ipc::Service, records::InsertGate, ()>,
@@ -146,7 +151,15 @@ impl Gate {
                 }
             }
         }
-        self.newest.is_some_and(|(gate, at)| gate.holds() && at.elapsed() < records::GATE_STALE)
+        match self.newest {
+            None => true,
+            Some((gate, at)) => gate.holds() && at.elapsed() < records::GATE_STALE,
+        }
+    }
+
+    /// Whether a replay server's gate has been heard (the actor's rows have a subscriber).
+    fn heard(&self) -> bool {
+        self.newest.is_some()
     }
 }
 
@@ -290,6 +303,7 @@ pub fn run(config: ActorConfig, run_dir: PathBuf, stop: Arc<AtomicBool>) -> Resu
     let gate_subscriber =
         gate_service.subscriber_builder().create().map_err(|e| anyhow::anyhow!("gate subscriber: {e:?}"))?;
     let mut gate = Gate::default();
+    let mut said_no_gate = false;
 
     // Weights arrive on another thread; the newest waits in the mailbox.
     let mailbox = weights::Mailbox::default();
@@ -347,6 +361,13 @@ pub fn run(config: ActorConfig, run_dir: PathBuf, stop: Arc<AtomicBool>) -> Resu
             let held_s = held.elapsed().as_secs_f64();
             summary.gate_wait_s += held_s;
             gate.held_s += held_s;
+            if !gate.heard() && !said_no_gate && gate.held_s > NO_GATE_LOG_AFTER_S {
+                said_no_gate = true;
+                tracing::info!(
+                    actor_id,
+                    "no insert gate from the replay server yet: waiting for it before the first step"
+                );
+            }
             continue;
         }
         if gate.held_s > 0.0 {

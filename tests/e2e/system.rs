@@ -11,7 +11,11 @@ fn a_tiny_run_trains_end_to_end_and_leaves_nothing_behind() {
     let dir = run_dir("tiny");
     let shm_before = shm_files();
     let (replay_port, learner_port) = (free_port(), free_port());
-    let mut run = local_sh(&dir, 2, &tiny_sets(replay_port, learner_port), &[]);
+    // A replay store of the default's size takes seconds to set up, and the actors start before
+    // it is ready: their first rows must wait for it, not go to no subscriber.
+    let mut sets = tiny_sets(replay_port, learner_port);
+    sets.push("replay.capacity=2000000".into());
+    let mut run = local_sh(&dir, 2, &sets, &[]);
     let stdout = finished_ok(&mut run, &dir);
 
     // No process and no shared memory of the run is left.
@@ -39,7 +43,10 @@ fn a_tiny_run_trains_end_to_end_and_leaves_nothing_behind() {
     assert_eq!(actors.len(), 2, "{replay}");
     for a in actors {
         assert!(a["max_policy_version"].as_u64().unwrap() > 0, "actor never acted with learner weights: {replay}");
+        // From each actor's first row (sequence 0) on, none missing.
+        assert_eq!(a["sequence_gaps"], 0, "rows lost before or while replay received: {replay}");
     }
+    assert_eq!(replay["transitions_lost_total"], 0, "{replay}");
     for id in 0..2 {
         let actor = json(&dir.join(format!("actor-{id}-summary.json")));
         assert!(actor["weights_received"].as_u64().unwrap() > 0, "{actor}");
