@@ -45,7 +45,7 @@ data:
     v_max_mps = 0.4
     w_max_radps = 0.4
     # Control period and physics sub-step (s). Beyond the paper (0.1 s): 0.1 s x 150 steps drive 6 m
-    # at most; at 1.0 s the frontier explorer sees 99 % of the simple room in 176 steps (207 worst).
+    # at most, far too little to see a room; 300 periods of 1.0 s are enough (docs/paper.md).
     step_s = 1.0
     substep_s = 0.05
     # Beyond the paper: a collision monitor slows v before the arc comes within this many metres of
@@ -226,7 +226,7 @@ data:
     validate_every_updates = 8000
     validate_metre_cost = 0.001
     # Beyond the paper: a quarter of the validation rooms drawn without boxes (training's always
-    # have some), so a policy that works only among obstacles is not kept or picked.
+    # have some), so a policy that works only among obstacles is never picked.
     validate_empty_share = 0.25
     validate_rounds_kept = 30
     # The mean of the actor over the last this many rounds goes to <run-dir>/average/ if it validates

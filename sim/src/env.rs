@@ -22,6 +22,13 @@ use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, Normal};
 use std::sync::Arc;
 
+/// The recovery's "held" period (`robot.recovery_after_held_steps`): a drive of at least this
+/// commanded (m/s) that the safety layer cut to under half and that moved the robot under
+/// [`HELD_MOVED_M`].
+const HELD_COMMAND_MPS: f64 = 0.05;
+/// See [`HELD_COMMAND_MPS`], metres.
+const HELD_MOVED_M: f64 = 0.01;
+
 /// A ground truth with its collision mask for the configured robot radius.
 #[derive(Debug, Clone)]
 pub struct World {
@@ -606,7 +613,7 @@ impl Env {
         let robot = &self.config.robot;
         let before = self.pose;
         let motion = drive(&mut self.pose, v, w, robot.step_s, self.substeps, &self.world.truth, &self.world.collision);
-        let held = v_command > 0.05 && v < 0.5 * v_command && motion.distance_m < 0.01;
+        let held = v_command > HELD_COMMAND_MPS && v < 0.5 * v_command && motion.distance_m < HELD_MOVED_M;
         self.held_run = if held { self.held_run + 1 } else { 0 };
         self.same_pose_run = if self.pose == before { self.same_pose_run + 1 } else { 1 };
         self.path.push(self.pose);
