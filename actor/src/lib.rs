@@ -243,12 +243,6 @@ pub fn end_code(end: Option<EndReason>) -> u32 {
     }
 }
 
-/// Whether env `env_id` of actor `actor_id` (of `envs` each) steps rooms without boxes: the run's
-/// envs counted by actor id then env index, `share` of them spread evenly (`actor.empty_room_share`).
-fn boxless_env(actor_id: u32, envs: usize, env_id: usize, share: f64) -> bool {
-    share > 0.0 && sim::env::in_even_share(actor_id as u64 * envs as u64 + env_id as u64, share)
-}
-
 /// Runs one actor until `stop` is set, the learner-independent step bound is reached, or an
 /// error. `run_dir` receives the summary file.
 pub fn run(config: ActorConfig, run_dir: PathBuf, stop: Arc<AtomicBool>) -> Result<ActorSummary> {
@@ -265,24 +259,8 @@ pub fn run(config: ActorConfig, run_dir: PathBuf, stop: Arc<AtomicBool>) -> Resu
     let start = Start::from(&config.sim.episode.start);
     let mut episode_counters = vec![0u64; k];
     let mut envs = Vec::with_capacity(k);
-    let empty_source = source.without_boxes();
-    let boxless: Vec<usize> = (0..k).filter(|&e| boxless_env(actor_id, k, e, config.actor.empty_room_share)).collect();
-    match &empty_source {
-        Some(_) if !boxless.is_empty() => {
-            tracing::info!(actor_id, envs = ?boxless, "envs stepping rooms without boxes (actor.empty_room_share)")
-        }
-        None if config.actor.empty_room_share > 0.0 => tracing::warn!(
-            map = %config.sim.world.map,
-            "actor.empty_room_share applies to procedural rooms only: every env steps the fixed map"
-        ),
-        _ => {}
-    }
     for env_id in 0..k {
-        let source = match &empty_source {
-            Some(empty) if boxless.contains(&env_id) => empty.clone(),
-            _ => source.clone(),
-        };
-        let mut env = Env::new(&config.sim, source)?;
+        let mut env = Env::new(&config.sim, source.clone())?;
         env.reset(episode_seed(config.run.seed, actor_id, env_id as u32, 0), &start)
             .with_context(|| format!("env {env_id}: first reset"))?;
         envs.push(env);
@@ -546,21 +524,6 @@ impl ActorConfig {
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    #[test]
-    fn the_boxless_share_counts_over_the_whole_runs_envs() {
-        let boxless = |actors: u32, envs: usize, share: f64| {
-            (0..actors)
-                .flat_map(|a| (0..envs).map(move |e| (a, e)))
-                .filter(|&(a, e)| boxless_env(a, envs, e, share))
-                .collect::<Vec<_>>()
-        };
-        assert_eq!(boxless(1, 4, 0.25), vec![(0, 3)], "a quarter of one actor's 4 envs");
-        assert_eq!(boxless(4, 1, 0.25), vec![(3, 0)], "a quarter of 4 one-env actors: the actors share it");
-        assert_eq!(boxless(2, 4, 0.25).len(), 2);
-        assert_eq!(boxless(2, 4, 0.0), vec![], "0 = none");
-        assert_eq!(boxless(2, 4, 1.0).len(), 8, "1 = all");
-    }
 
     fn record(step: u32, reward: f32, flags: u32) -> Transition {
         let mut r = Transition::zeroed();

@@ -212,9 +212,6 @@ pub struct ActorSection {
     pub initial_policy: String,
     /// Uniformly random actions for this many env steps of the actor, before the policy acts.
     pub random_steps: u64,
-    /// Share of the run's envs (actor id x envs + env index, spread evenly) that step rooms drawn
-    /// without boxes, in [0, 1]; procedural rooms only (0 = none).
-    pub empty_room_share: f64,
     /// First reconnect delay after the learner's weight stream breaks, milliseconds.
     pub reconnect_backoff_initial_ms: u64,
     /// Largest reconnect delay, milliseconds.
@@ -248,7 +245,6 @@ impl Default for ActorSection {
             actors_per_core: 0.5,
             initial_policy: "random".into(),
             random_steps: 2_000,
-            empty_room_share: 0.0,
             reconnect_backoff_initial_ms: 50,
             reconnect_backoff_max_ms: 2_000,
             env_steps_max: 0,
@@ -271,7 +267,6 @@ impl ActorSection {
         check("actor.initial_policy", ["random", "initial"].contains(&self.initial_policy.as_str()), || {
             format!("must be \"random\" or \"initial\", got \"{}\"", self.initial_policy)
         })?;
-        range_f64("actor.empty_room_share", self.empty_room_share, 0.0, 1.0)?;
         range_u64("actor.reconnect_backoff_initial_ms", self.reconnect_backoff_initial_ms, 1, 60_000)?;
         range_u64(
             "actor.reconnect_backoff_max_ms",

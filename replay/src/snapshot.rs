@@ -19,8 +19,9 @@
 //!   inserts made while it was written, never torn.
 //!
 //! `samples_total`, `batches_total` and `episodes_total` are read at the end too, so the rate
-//! limiter goes on where it was. Per-actor tracks, reject counters and queued episode summaries
-//! are not kept.
+//! limiter goes on where it was. Per-actor tracks are rebuilt from the rows at restore (each
+//! actor's sequence goes on from its newest row, so the rows it published while no replay held
+//! them count as lost); reject counters and queued episode summaries are not kept.
 //!
 //! **Format** (every number little-endian):
 //! - header, 40 bytes: magic [`MAGIC`], format version [`FORMAT_VERSION`] (u32), record layout

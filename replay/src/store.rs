@@ -490,6 +490,22 @@ impl ReplayStore {
             p.max_leaf = if restored.leaves.is_some() { restored.counters.max_leaf } else { 1.0 };
         }
         state.ring = restored.ring;
+        // Each actor's newest row (in insert order, so an actor process restarted before the
+        // snapshot counts from its last process) is where its sequence goes on: the rows it
+        // published after the snapshot, while no replay received them, count as lost.
+        state.actors.clear();
+        for row in state.ring.iter_oldest_first() {
+            let tracked = state.actors.len();
+            match state.actors.get_mut(&row.actor_id) {
+                Some(track) => track.last_sequence = row.sequence,
+                None if tracked < self.actors_tracked_max => {
+                    let track =
+                        ActorTrack { actor_id: row.actor_id, last_sequence: row.sequence, ..Default::default() };
+                    state.actors.insert(row.actor_id, track);
+                }
+                None => {}
+            }
+        }
         state.inserts_total = restored.counters.inserts_total;
         state.samples_total = restored.counters.samples_total;
         self.samples_total.store(state.samples_total, Ordering::Release);

@@ -570,9 +570,7 @@ impl Env {
                 // Nothing left to go to but frontiers this episode dropped or closed off (a
                 // robot wedged beside a box can close every way out): forget those and choose
                 // again, rather than say "explored" to a robot that has seen a quarter of it.
-                if f.planner.has_dropped_cells() {
-                    f.planner.clear_blacklist();
-                    f.planner.update(&self.map);
+                if f.planner.give_back_dropped(&self.map) {
                     f.progress.reset();
                     continue;
                 }

@@ -157,7 +157,16 @@ impl Explorer for FrontierExplorer {
         }
         // Bounded: each round blacklists a goal or returns.
         for _ in 0..4 {
-            let Some(goal) = self.choose(env) else { break };
+            let Some(goal) = self.choose(env) else {
+                // Only dropped or closed frontiers left: choose again among them (as the env's
+                // features do) rather than spin for the rest of the episode.
+                if self.planner.give_back_dropped(env.occupancy()) {
+                    self.goal = None;
+                    self.progress.reset();
+                    continue;
+                }
+                break;
+            };
             if self.goal != Some(goal) {
                 self.goal = Some(goal);
                 self.progress.reset();

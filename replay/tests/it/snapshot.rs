@@ -120,6 +120,37 @@ fn ring_not_full_round_trips_and_an_empty_store_too() {
 }
 
 /// The row a record of this test stream must be, from its own sequence number.
+#[test]
+fn rows_an_actor_published_while_replay_was_down_count_as_lost_after_a_restore() {
+    let dir = temp_dir("snapshot-lost");
+    let original = store(&small_replay(), 1);
+    insert_range(&original, 0..100);
+    // Actor 2 restarted before the snapshot: its newest process is at sequence 19, not 49.
+    let actor_2: Vec<Transition> = (0..50).chain(0..20).map(|i| record(i, 2)).collect();
+    assert_eq!(original.insert(&actor_2).accepted, 70);
+    assert_eq!(original.summary().actor_restarts_total, 1);
+    write(&original, &dir, 2);
+
+    let restored = store(&small_replay(), 1);
+    snapshot::restore_newest(&restored, &dir).unwrap().unwrap();
+    // Actor 1 goes on at 130 (100..129 reached no replay), actor 2 at 20 (nothing missed), a new
+    // actor 3 at 0.
+    let rows: Vec<Transition> =
+        (130..140).map(|i| record(i, 1)).chain((20..30).map(|i| record(i, 2))).chain([record(0, 3)]).collect();
+    assert_eq!(restored.insert(&rows).accepted, 21);
+    let s = restored.summary();
+    assert_eq!((s.transitions_lost_total, s.sequence_gaps_total, s.actor_restarts_total), (30, 1, 0), "{s:?}");
+    let last: Vec<(u32, u64, u64)> = s.actors.iter().map(|a| (a.actor_id, a.last_sequence, a.sequence_gaps)).collect();
+    assert_eq!(last, vec![(1, 139, 1), (2, 29, 0), (3, 0, 0)]);
+
+    // Without a snapshot the same rows are one gap for actor 1, its lost rows unknown.
+    let fresh = store(&small_replay(), 1);
+    fresh.insert(&rows);
+    let s = fresh.summary();
+    assert_eq!((s.transitions_lost_total, s.sequence_gaps_total), (0, 2), "{s:?}");
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
 fn assert_whole(rows: &[Transition]) {
     for r in rows {
         assert_eq!(*r, record(r.sequence, 1), "a torn row");

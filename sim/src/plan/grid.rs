@@ -137,10 +137,16 @@ impl Planner {
         self.grid_changed = true;
     }
 
-    /// Whether this episode blacklisted or closed any cell (since the last
-    /// [`Planner::clear_blacklist`]).
-    pub fn has_dropped_cells(&self) -> bool {
-        self.dropped
+    /// For a chooser left with no frontier: when this episode dropped or closed cells, forgets
+    /// them and updates from `map`, so that it can choose again (true); false when there were none.
+    /// A robot wedged beside a box can close every way out.
+    pub fn give_back_dropped(&mut self, map: &OccupancyMap) -> bool {
+        if !self.dropped {
+            return false;
+        }
+        self.clear_blacklist();
+        self.update(map);
+        true
     }
 
     /// Closes the first `metres` of `path` beyond its first cell (where the robot stands) for the

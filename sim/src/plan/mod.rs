@@ -105,7 +105,8 @@ pub struct Planner {
     traversable: Vec<bool>,
     blacklisted: Vec<bool>,
     closed: Vec<bool>,
-    /// Whether any cell is blacklisted or closed (since the last `clear_blacklist`).
+    /// Whether any cell is blacklisted or closed (since the last `clear_blacklist`): what
+    /// `give_back_dropped` gives back.
     dropped: bool,
     /// Per search: `passable` of every cell (traversable, or the start's escape area).
     passable: Vec<bool>,

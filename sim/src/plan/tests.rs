@@ -488,3 +488,31 @@ fn going_on_from_the_last_search_equals_searching_afresh() {
     }
     assert!(steps > 300 && resumed > steps / 5, "{resumed} of {steps} steps went on from the last search");
 }
+
+#[test]
+fn frontiers_dropped_this_episode_are_given_back_once_none_is_left() {
+    let config = SimConfig::default();
+    let source =
+        MapSource::Procedural { config: config.world.procedural.clone(), resolution_m: config.world.resolution_m };
+    let mut env = Env::new(&config, source).unwrap();
+    env.reset(3, &Start::Random).unwrap();
+    let at = Point2::from(env.pose().translation.vector);
+    let mut planner = Planner::new(&env.world().truth, 0.2);
+    planner.update(env.occupancy());
+    assert!(!planner.give_back_dropped(env.occupancy()), "nothing dropped: nothing to give back");
+    // Drop the nearest frontier until none is left (each drop blacklists at least its cell).
+    let mut dropped = 0;
+    while let Some(goal) = {
+        planner.search(&at, false);
+        planner.nearest_frontier_sticky(None, 0.0)
+    } {
+        planner.blacklist(goal, 1);
+        dropped += 1;
+        assert!(dropped <= planner.len(), "a drop per cell at most");
+    }
+    assert!(dropped > 1, "the first scan leaves several frontiers: {dropped}");
+    assert!(planner.give_back_dropped(env.occupancy()), "dropped cells are given back");
+    planner.search(&at, false);
+    assert!(planner.nearest_frontier_sticky(None, 0.0).is_some(), "a frontier to choose again");
+    assert!(!planner.give_back_dropped(env.occupancy()), "given back once, until the next drop");
+}
