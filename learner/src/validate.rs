@@ -225,12 +225,20 @@ struct Room {
 /// The validation episodes of `indices`: `empty_share` of them (spread evenly; with procedural
 /// rooms only) in rooms drawn without boxes (`learner.validate_empty_share`).
 fn validation_rooms(source: &MapSource, indices: std::ops::Range<u64>, empty_share: f64) -> Vec<Room> {
-    let empty = source.without_boxes().filter(|_| empty_share > 0.0);
+    let empty = match source {
+        MapSource::Procedural { config, resolution_m } if empty_share > 0.0 => Some(MapSource::Procedural {
+            config: sim::config::ProceduralConfig { obstacle_density: 0.0, ..config.clone() },
+            resolution_m: *resolution_m,
+        }),
+        _ => None,
+    };
     let start = indices.start;
     indices
         .map(|i| {
+            let k = (i - start) as f64;
+            let is_empty = ((k + 1.0) * empty_share).floor() > (k * empty_share).floor();
             let source = match &empty {
-                Some(empty) if sim::env::in_even_share(i - start, empty_share) => empty.clone(),
+                Some(empty) if is_empty => empty.clone(),
                 _ => source.clone(),
             };
             Room { seed: seed::validation_seed(i), source }

@@ -55,27 +55,6 @@ pub enum MapSource {
     Procedural { config: ProceduralConfig, resolution_m: f64 },
 }
 
-impl MapSource {
-    /// The same procedural rooms drawn without boxes (`obstacle_density` 0; walls and doors as
-    /// before), or `None` for a fixed map.
-    pub fn without_boxes(&self) -> Option<MapSource> {
-        match self {
-            MapSource::Procedural { config, resolution_m } => Some(MapSource::Procedural {
-                config: ProceduralConfig { obstacle_density: 0.0, ..config.clone() },
-                resolution_m: *resolution_m,
-            }),
-            MapSource::Fixed(_) => None,
-        }
-    }
-}
-
-/// Whether item `k` of a sequence is one of the `share` (in [0, 1]) of it spread evenly over
-/// the sequence: exactly `floor(n share)` of any first `n` items are.
-pub fn in_even_share(k: u64, share: f64) -> bool {
-    let k = k as f64;
-    ((k + 1.0) * share).floor() > (k * share).floor()
-}
-
 /// Where an episode starts.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum Start {

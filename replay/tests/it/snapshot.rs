@@ -119,7 +119,6 @@ fn ring_not_full_round_trips_and_an_empty_store_too() {
     let _ = std::fs::remove_dir_all(&dir);
 }
 
-/// The row a record of this test stream must be, from its own sequence number.
 #[test]
 fn rows_an_actor_published_while_replay_was_down_count_as_lost_after_a_restore() {
     let dir = temp_dir("snapshot-lost");
@@ -151,6 +150,7 @@ fn rows_an_actor_published_while_replay_was_down_count_as_lost_after_a_restore()
     std::fs::remove_dir_all(&dir).unwrap();
 }
 
+/// The row a record of this test stream must be, from its own sequence number.
 fn assert_whole(rows: &[Transition]) {
     for r in rows {
         assert_eq!(*r, record(r.sequence, 1), "a torn row");

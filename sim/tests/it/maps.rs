@@ -127,31 +127,18 @@ fn each_bad_map_file_is_rejected_with_its_own_message() {
 }
 
 #[test]
-fn rooms_without_boxes_keep_the_walls_and_drop_only_the_boxes() {
-    use sim::env::{in_even_share, MapSource};
-    let config = SimConfig::default();
-    let source = MapSource::Procedural { config: config.world.procedural.clone(), resolution_m: 0.1 };
-    let Some(MapSource::Procedural { config: empty, resolution_m }) = source.without_boxes() else {
-        panic!("a procedural source has a boxless one")
-    };
-    assert_eq!(empty.obstacle_density, 0.0);
-    assert_eq!(resolution_m, 0.1);
+fn a_procedural_room_without_boxes_keeps_the_walls_and_drops_only_the_boxes() {
+    // What validation's empty rooms are (`learner.validate_empty_share`): the same seed's room.
+    let config = SimConfig::default().world.procedural;
+    let empty = sim::config::ProceduralConfig { obstacle_density: 0.0, ..config.clone() };
     for seed in 0..8 {
-        let boxed = sim::maps::procedural(&config.world.procedural, 0.1, seed).unwrap();
+        let boxed = sim::maps::procedural(&config, 0.1, seed).unwrap();
         let bare = sim::maps::procedural(&empty, 0.1, seed).unwrap();
         assert_eq!((bare.width(), bare.height()), (boxed.width(), boxed.height()), "seed {seed}: same floor");
         assert!(bare.free_cell_count() > boxed.free_cell_count(), "seed {seed}: the boxes are gone");
         let bare_occupied = (0..bare.cell_count()).filter(|&i| bare.is_occupied(i)).count();
         let kept = (0..bare.cell_count()).filter(|&i| bare.is_occupied(i) && boxed.is_occupied(i)).count();
         assert_eq!(kept, bare_occupied, "seed {seed}: every wall cell of the bare room is one of the boxed room's");
-    }
-    let fixed = MapSource::Fixed(sim::env::World::new(builtin("simple"), config.robot.radius_m));
-    assert!(fixed.without_boxes().is_none(), "a fixed map has no boxless variant");
-    for share in [0.0, 0.25, 0.3, 1.0] {
-        for n in [1u64, 4, 7, 100] {
-            let picked = (0..n).filter(|&k| in_even_share(k, share)).count() as u64;
-            assert_eq!(picked, (n as f64 * share).floor() as u64, "share {share} of the first {n}");
-        }
     }
 }
 
